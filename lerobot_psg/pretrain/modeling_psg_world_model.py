@@ -1,0 +1,124 @@
+"""LeRobot wrapper of the world model: lerobot-train owns the loop, this turns its batches into tensors."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot.policies.pretrained import PreTrainedPolicy
+
+from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+from lerobot_psg.pretrain.statistics import delta_q_statistics, episode_lengths
+from lerobot_psg.world_model.model import WorldModel
+
+logger = logging.getLogger(__name__)
+
+
+class PSGWorldModelPolicy(PreTrainedPolicy):
+    """The pretraining stage as a LeRobot policy type. `forward` returns the PSG-JEPA loss and every term.
+
+    It does not act: train a `psg_jepa` policy on its encoder (`--policy.encoder_path=<this checkpoint>`)."""
+
+    config_class = PSGWorldModelConfig
+    name = "psg_world_model"
+
+    def __init__(self, config: PSGWorldModelConfig, dataset_stats=None, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.model = WorldModel(config.to_world_model_config())
+        if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
+            self._check_episode_lengths(Path(dataset_meta.root))
+            if config.objective().horizons:
+                self._set_delta_q_statistics(Path(dataset_meta.root), dataset_stats)
+
+    # --- dataset checks and statistics ----------------------------------------------------------------------
+    def _check_episode_lengths(self, root: Path) -> None:
+        need = (self.config.num_frames - 1) * self.config.frameskip + 1
+        lengths = episode_lengths(root)
+        short = int((lengths < need).sum())
+        if short == len(lengths):
+            raise ValueError(
+                f"every episode of the dataset is shorter than one training window ({need} frames = "
+                f"(num_frames-1)*frameskip+1; longest episode has {int(lengths.max())}). Lower --policy.frameskip "
+                "or --policy.num_frames, or record longer episodes.")
+        if short:
+            logger.warning("%d of %d episodes are shorter than one window (%d frames) and are never sampled",
+                           short, len(lengths), need)
+
+    def _set_delta_q_statistics(self, root: Path, dataset_stats) -> None:
+        key = self.config.state_keys[0]
+        mean, std = delta_q_statistics(root, key, self.config.joint_indices, self.config.frameskip,
+                                       self.config.num_frames)
+        # The objective sees q already normalized by the state's mean/std, so express the statistics in those units.
+        q_std = np.ones(mean.shape[1])
+        if dataset_stats is not None and key in dataset_stats:
+            q_std = np.asarray(dataset_stats[key]["std"], dtype=np.float64).reshape(-1)
+            if self.config.joint_indices is not None:
+                q_std = q_std[self.config.joint_indices]
+            q_std = np.where(q_std > 1e-8, q_std, 1.0)
+        self.model.dq_mean.copy_(torch.as_tensor(mean / q_std, dtype=torch.float32))
+        self.model.dq_scale.copy_(torch.as_tensor(std / q_std, dtype=torch.float32))
+        logger.info("Delta q spread per horizon, in state-std units (row k-1 = horizon k): %s",
+                    np.round(std / q_std, 4).tolist())
+
+    # --- LeRobot contract ------------------------------------------------------------------------------------
+    def get_optim_params(self):
+        return self.parameters()
+
+    def reset(self):
+        pass
+
+    def _tensors(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        cfg = self.config
+        images = batch[cfg.camera_key]
+        if images.ndim != 5:
+            raise ValueError(f"expected {cfg.camera_key} of shape (B, T, C, H, W) from the dataset's delta "
+                             f"timestamps, got {tuple(images.shape)}")
+        b = images.shape[0]
+        c = cfg.num_frames - 1
+        actions = batch["action"].reshape(b, c, cfg.frameskip * batch["action"].shape[-1])
+        state = torch.cat([batch[k] for k in cfg.state_keys], dim=-1)
+        q = batch[cfg.state_keys[0]]
+        joints = q[..., cfg.joint_indices] if cfg.joint_indices is not None else q
+        valid = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
+        for key in (cfg.camera_key, *cfg.state_keys):
+            pad = batch.get(f"{key}_is_pad")
+            if pad is not None:
+                valid &= ~pad
+        return dict(images=images, actions=actions, state=state, joints=joints, valid=valid)
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        loss, terms = self.model.loss(**self._tensors(batch))
+        bad = [k for k, v in terms.items() if v is not None and not torch.isfinite(v).all()]
+        if bad or not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"non-finite loss term(s) {bad or ['total']} ({ {k: float(v) for k, v in terms.items() if v is not None} }). "
+                "Training stopped before the optimizer step; the last saved checkpoint is untouched. Lower "
+                "--policy.optimizer_lr, check the dataset for NaN/inf in state or action, or resume from the last "
+                "checkpoint.")
+        obj = self.config.objective()
+        logs = {k: float(v.detach()) for k, v in terms.items() if v is not None}
+        # Each term's contribution to the total, so a vanishing grounding term is visible in the logs.
+        logs["sigreg_weighted"] = obj.sigreg_weight * logs["sigreg"]
+        for k in ("static", "dynamic", "idm"):
+            if k in logs:
+                logs[f"{k}_weighted"] = obj.grounding_weight * logs[k]
+        return loss, logs
+
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        raise NotImplementedError(_NOT_A_POLICY)
+
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        raise NotImplementedError(_NOT_A_POLICY)
+
+
+_NOT_A_POLICY = (
+    "psg_world_model is the pretraining stage and does not act. Train a policy on its encoder with "
+    "`lerobot-train --policy.type=psg_jepa --policy.encoder_path=<this checkpoint's pretrained_model dir or Hub "
+    "repo id> ...`, then evaluate that policy with lerobot-eval.")
+
