@@ -97,7 +97,7 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
         bad = [k for k, v in terms.items() if v is not None and not torch.isfinite(v).all()]
         if bad or not torch.isfinite(loss):
             raise FloatingPointError(
-                f"non-finite loss term(s) {bad or ['total']} ({ {k: float(v) for k, v in terms.items() if v is not None} }). "
+                f"non-finite loss term(s) {bad or ['total']} ({ {k: float(v.detach()) for k, v in terms.items() if v is not None} }). "
                 "Training stopped before the optimizer step; the last saved checkpoint is untouched. Lower "
                 "--policy.optimizer_lr, check the dataset for NaN/inf in state or action, or resume from the last "
                 "checkpoint.")
