@@ -10,3 +10,5 @@ Every CLI of LeRobot imports this module at start-up, so it stays light: no sim 
 __version__ = "0.1.0"
 
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig  # noqa: E402,F401
+from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig  # noqa: E402,F401
+from lerobot_psg.sim import env_configs  # noqa: E402,F401

@@ -189,3 +189,49 @@ def replay(actions: np.ndarray, env: "A.FastAlohaEnv", seed: int, on_frame=None)
         if term and first < 0:
             first = t
     return float(rewards.max()), first, rewards
+
+
+_CACHE: dict = {}
+
+
+def _cached(key, fn):
+    if key not in _CACHE:
+        _CACHE[key] = fn()
+    return _CACHE[key]
+
+
+def record_episode(
+    task: str,
+    seed: int,
+    cameras=("top",),
+    image_hw=(96, 96),
+    cheap_shading: bool = True,
+    episode_length: int = 300,
+    randomize: bool = False,
+) -> dict:
+    """One scripted demo: EE pass (no rendering), then the rendered joint-space replay.
+
+    Returns ``{"frames": {key: (T, ...) array}, "success": bool, "first_success": int, "max_reward": float}``.
+    """
+    ee = _cached(("ee", task), lambda: A.make_ee_env(task))
+    env = _cached(
+        ("joint", task, tuple(cameras), tuple(image_hw), cheap_shading),
+        lambda: A.FastAlohaEnv(task, cameras=cameras, image_size=image_hw, cheap_shading=cheap_shading),
+    )
+    params = ExpertParams.randomized(np.random.default_rng(seed)) if randomize else ExpertParams()
+    actions, _, _ = ee_pass(task, seed, episode_length, params, env=ee)
+    cols: dict[str, list] = {f"observation.images.{c}": [] for c in cameras}
+    cols.update({"observation.state": [], "action": []})
+    cols.update({f"observation.{k}": [] for k in A.PROPRIO_SHAPES})
+
+    def on_frame(obs, info, a):
+        for c in cameras:
+            cols[f"observation.images.{c}"].append(obs["pixels"][c])
+        cols["observation.state"].append(obs["agent_pos"].astype(np.float32))
+        cols["action"].append(np.asarray(a, dtype=np.float32))
+        for k, v in info["proprio"].items():
+            cols[f"observation.{k}"].append(v)
+
+    max_r, first, _ = replay(actions, env, seed, on_frame)
+    frames = {k: np.stack(v) for k, v in cols.items()}
+    return {"frames": frames, "success": max_r == 4, "first_success": first, "max_reward": max_r}

@@ -1,0 +1,207 @@
+"""Dataset feature layout of every recordable env, and the probe targets the evaluation reads.
+
+Light module (numpy-free): safe to import anywhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+_ALOHA_JOINTS = ["waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper"]
+ALOHA_STATE_NAMES = [f"{side}_arm_{j}" for side in ("left", "right") for j in _ALOHA_JOINTS]
+ALOHA_ARM_JOINT_IDX = [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12]
+ALOHA_CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
+
+OGBENCH_JOINTS = [
+    "shoulder_pan",
+    "shoulder_lift",
+    "elbow",
+    "wrist_1",
+    "wrist_2",
+    "wrist_3",
+]
+OGBENCH_CAMERAS = ("front",)  # OGBench's own pixel camera ("front_pixels")
+
+FETCH_ARM_JOINTS = [
+    "shoulder_pan",
+    "shoulder_lift",
+    "upperarm_roll",
+    "elbow_flex",
+    "forearm_roll",
+    "wrist_flex",
+    "wrist_roll",
+]
+FETCH_CAMERAS = ("front", "head_camera_rgb", "gripper_camera_rgb")
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    name: str
+    family: str  # "aloha" | "ogbench" | "fetch"
+    fps: int
+    robot_type: str
+    task: str  # language task string written to the dataset
+    state_names: list[str]
+    action_names: list[str]
+    extra: dict[str, list[str]]  # extra proprio key (without "observation.") -> names
+    cameras: tuple[str, ...]
+    episode_length: int  # default recorded length
+    joint_indices: list[int] = field(default_factory=list)
+
+
+def _xyz(prefix):
+    return [f"{prefix}_{a}" for a in "xyz"]
+
+
+_ALOHA_EXTRA = {
+    "joint_vel": [f"{n}_vel" for n in ALOHA_STATE_NAMES],
+    "ee_pos": _xyz("left_tool") + _xyz("right_tool"),
+    "ee_rot6d": [f"{side}_r{r}{c}" for side in ("left", "right") for c in (0, 1) for r in range(3)],
+    "gripper": ["left_gripper", "right_gripper"],
+    "gripper_vel": ["left_gripper_vel", "right_gripper_vel"],
+}
+
+ENV_SPECS: dict[str, EnvSpec] = {
+    "aloha_transfer_cube": EnvSpec(
+        name="aloha_transfer_cube",
+        family="aloha",
+        fps=50,
+        robot_type="aloha",
+        task="pick up the cube with the right arm and transfer it to the left arm",
+        state_names=ALOHA_STATE_NAMES,
+        action_names=ALOHA_STATE_NAMES,
+        extra=_ALOHA_EXTRA,
+        cameras=ALOHA_CAMERAS,
+        episode_length=300,
+        joint_indices=ALOHA_ARM_JOINT_IDX,
+    ),
+    "aloha_insertion": EnvSpec(
+        name="aloha_insertion",
+        family="aloha",
+        fps=50,
+        robot_type="aloha",
+        task="pick up the socket and the peg and insert the peg into the socket",
+        state_names=ALOHA_STATE_NAMES,
+        action_names=ALOHA_STATE_NAMES,
+        extra=_ALOHA_EXTRA,
+        cameras=ALOHA_CAMERAS,
+        episode_length=300,
+        joint_indices=ALOHA_ARM_JOINT_IDX,
+    ),
+    "ogbench_cube": EnvSpec(
+        name="ogbench_cube",
+        family="ogbench",
+        fps=20,
+        robot_type="ur5e_robotiq",
+        task="pick up the cube and place it at the target",
+        state_names=[f"{j}_pos" for j in OGBENCH_JOINTS] + ["gripper_opening"],
+        action_names=["dx", "dy", "dz", "dyaw", "dgripper"],
+        extra={
+            "joint_vel": [f"{j}_vel" for j in OGBENCH_JOINTS],
+            "ee_pos": _xyz("ee"),
+            "ee_yaw": ["ee_yaw"],
+            "ee_yaw_cs": ["cos_yaw", "sin_yaw"],
+            "gripper": ["gripper_opening"],
+            "gripper_vel": ["gripper_vel"],
+            "gripper_contact": ["gripper_contact"],
+            "object_pos": _xyz("cube"),
+        },
+        cameras=OGBENCH_CAMERAS,
+        episode_length=200,
+        joint_indices=list(range(6)),
+    ),
+    "fetch_pick_place": EnvSpec(
+        name="fetch_pick_place",
+        family="fetch",
+        fps=25,
+        robot_type="fetch",
+        task="pick up the block and place it at the red target",
+        state_names=[f"{j}_pos" for j in FETCH_ARM_JOINTS] + ["r_finger", "l_finger"],
+        action_names=["dx", "dy", "dz", "gripper"],
+        extra={
+            "joint_vel": [f"{j}_vel" for j in FETCH_ARM_JOINTS],
+            "ee_pos": _xyz("grip"),
+            "gripper": ["gripper_width"],
+            "gripper_vel": ["gripper_width_vel"],
+            "object_pos": _xyz("object"),
+            "goal_pos": _xyz("goal"),
+        },
+        cameras=FETCH_CAMERAS,
+        episode_length=50,
+        joint_indices=list(range(7)),
+    ),
+}
+# The single-task (goal-reaching) OGBench episodes share the layout of the play data.
+ENV_SPECS["ogbench_cube_task"] = EnvSpec(
+    **{**ENV_SPECS["ogbench_cube"].__dict__, "name": "ogbench_cube_task", "episode_length": 120}
+)
+
+ENV_NAMES = tuple(ENV_SPECS)
+
+# Which observation.state entries are arm joint angles (for Delta q).
+JOINT_INDICES: dict[str, list[int]] = {k: list(v.joint_indices) for k, v in ENV_SPECS.items()}
+
+# probe group -> (dataset key, indices or None = all). Single-frame targets.
+PROBE_TARGETS: dict[str, dict[str, tuple[str, list[int] | None]]] = {
+    "aloha_transfer_cube": {
+        "joint_pos": ("observation.state", ALOHA_ARM_JOINT_IDX),
+        "ee_pos": ("observation.ee_pos", None),
+        "ee_rot": ("observation.ee_rot6d", None),
+        "gripper": ("observation.gripper", None),
+    },
+    "ogbench_cube": {
+        "joint_pos": ("observation.state", list(range(6))),
+        "ee_pos": ("observation.ee_pos", None),
+        "ee_yaw": ("observation.ee_yaw", None),
+        "ee_rot": ("observation.ee_yaw_cs", None),
+        "gripper": ("observation.gripper", None),
+        "object_pos": ("observation.object_pos", None),
+    },
+    "fetch_pick_place": {
+        "joint_pos": ("observation.state", list(range(7))),
+        "ee_pos": ("observation.ee_pos", None),
+        "gripper": ("observation.gripper", None),
+        "object_pos": ("observation.object_pos", None),
+    },
+}
+PROBE_TARGETS["aloha_insertion"] = dict(PROBE_TARGETS["aloha_transfer_cube"])
+PROBE_TARGETS["ogbench_cube_task"] = dict(PROBE_TARGETS["ogbench_cube"])
+
+# Targets defined on a pair of consecutive frames (t, t+1): velocities and the action taken at t.
+PAIR_TARGETS: dict[str, dict[str, tuple[str, list[int] | None]]] = {
+    "aloha_transfer_cube": {
+        "joint_vel": ("observation.joint_vel", ALOHA_ARM_JOINT_IDX),
+        "gripper_vel": ("observation.gripper_vel", None),
+        "action": ("action", None),
+    },
+    "ogbench_cube": {
+        "joint_vel": ("observation.joint_vel", None),
+        "gripper_vel": ("observation.gripper_vel", None),
+        "action": ("action", None),
+    },
+    "fetch_pick_place": {
+        "joint_vel": ("observation.joint_vel", None),
+        "gripper_vel": ("observation.gripper_vel", None),
+        "action": ("action", None),
+    },
+}
+PAIR_TARGETS["aloha_insertion"] = dict(PAIR_TARGETS["aloha_transfer_cube"])
+PAIR_TARGETS["ogbench_cube_task"] = dict(PAIR_TARGETS["ogbench_cube"])
+
+
+def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ...]) -> dict[str, dict]:
+    """LeRobotDataset ``features`` for ``env`` (images as video)."""
+    spec = ENV_SPECS[env]
+    h, w = image_hw
+    feats: dict[str, dict] = {}
+    for cam in cameras:
+        feats[f"observation.images.{cam}"] = {
+            "dtype": "video",
+            "shape": (h, w, 3),
+            "names": ["height", "width", "channels"],
+        }
+    feats["observation.state"] = {"dtype": "float32", "shape": (len(spec.state_names),), "names": spec.state_names}
+    for key, names in spec.extra.items():
+        feats[f"observation.{key}"] = {"dtype": "float32", "shape": (len(names),), "names": names}
+    feats["action"] = {"dtype": "float32", "shape": (len(spec.action_names),), "names": spec.action_names}
+    return feats

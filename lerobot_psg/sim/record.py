@@ -1,0 +1,246 @@
+"""Record scripted / oracle demonstrations as a LeRobotDataset v3.
+
+    lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 --root=data/aloha_tc --image_size=96 --cameras=top
+
+Only successful episodes are written (an episode is generated completely in memory first, so a failed or crashed
+episode never reaches the dataset). The success rate is printed and stored in ``meta/psg_recording.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import multiprocessing as mp
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from lerobot_psg.sim.features import ENV_NAMES, ENV_SPECS, dataset_features
+
+MAX_DEMO_SEED = 999  # lerobot-eval seeds start at 1000
+
+
+def _image_hw(image_size) -> tuple[int, int]:
+    if isinstance(image_size, str):
+        parts = image_size.lower().replace(",", "x").split("x")
+        return (int(parts[0]), int(parts[0])) if len(parts) == 1 else (int(parts[0]), int(parts[1]))
+    if isinstance(image_size, int):
+        return image_size, image_size
+    h, w = image_size
+    return int(h), int(w)
+
+
+def generate_episode(
+    env: str,
+    seed: int,
+    cameras: Sequence[str],
+    image_hw: tuple[int, int],
+    cheap_shading: bool = True,
+    episode_length: int | None = None,
+    randomize: bool = False,
+) -> dict[str, Any]:
+    """One episode in memory: ``{"frames": {key: (T, ...)}, "success": bool, ...}``."""
+    spec = ENV_SPECS[env]
+    length = episode_length or spec.episode_length
+    if spec.family == "aloha":
+        from lerobot_psg.sim import scripted
+
+        task = env.removeprefix("aloha_")
+        return scripted.record_episode(task, seed, tuple(cameras), image_hw, cheap_shading, length, randomize)
+    if spec.family == "ogbench":
+        from lerobot_psg.sim import ogbench_cube
+
+        mode = "task" if env == "ogbench_cube_task" else "play"
+        return ogbench_cube.record_episode(mode, seed, tuple(cameras), image_hw, cheap_shading, length)
+    if spec.family == "fetch":
+        from lerobot_psg.sim import fetch
+
+        return fetch.record_episode(seed, tuple(cameras), image_hw, cheap_shading, length)
+    raise ValueError(env)
+
+
+def _worker(job: tuple) -> tuple[int, dict]:
+    seed = job[1]
+    try:
+        return seed, generate_episode(*job)
+    except Exception as e:  # a crashed episode is reported, never written
+        logging.exception("episode with seed %d crashed", seed)
+        return seed, {"success": False, "error": repr(e)}
+
+
+def _worker_init():
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def record_dataset(
+    env: str,
+    num_episodes: int,
+    root: Path,
+    image_size: int | tuple = 96,
+    cameras: Sequence[str] | str = ("top",),
+    seed_start: int = 0,
+    num_workers: int = 1,
+    overwrite: bool = False,
+    cheap_shading: bool = True,
+    episode_length: int | None = None,
+    repo_id: str | None = None,
+    randomize: bool = False,
+    max_attempts: int | None = None,
+    progress: bool = True,
+) -> Path:
+    """Record ``num_episodes`` successful episodes of ``env`` into a LeRobotDataset at ``root``; returns ``root``."""
+    if env not in ENV_SPECS:
+        raise ValueError(f"unknown env {env!r}; valid envs: {', '.join(ENV_NAMES)}")
+    spec = ENV_SPECS[env]
+    if isinstance(cameras, str):
+        cameras = [c for c in cameras.split(",") if c]
+    cameras = tuple(cameras)
+    bad = [c for c in cameras if c not in spec.cameras]
+    if bad or not cameras:
+        raise ValueError(f"unknown camera(s) {bad or cameras} for {env}; valid cameras: {', '.join(spec.cameras)}")
+    if num_episodes < 1:
+        raise ValueError("num_episodes must be >= 1")
+    root = Path(root)
+    if root.exists():
+        if not overwrite:
+            raise FileExistsError(f"{root} exists; pass overwrite=True (--overwrite) to replace it")
+        shutil.rmtree(root)
+    image_hw = _image_hw(image_size)
+    length = episode_length or spec.episode_length
+    max_attempts = max_attempts or 2 * num_episodes + 5
+    last_seed = min(seed_start + max_attempts - 1, MAX_DEMO_SEED)
+    if seed_start < 0 or seed_start > MAX_DEMO_SEED:
+        raise ValueError(f"demo seeds must lie in 0..{MAX_DEMO_SEED} (lerobot-eval uses 1000+)")
+    repo_id = repo_id or f"local/{env}"
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
+    features = dataset_features(env, image_hw, cameras)
+    t0 = time.time()
+    ds = LeRobotDataset.create(
+        repo_id=repo_id,
+        fps=spec.fps,
+        features=features,
+        root=root,
+        robot_type=spec.robot_type,
+        use_videos=True,
+    )
+    jobs = ((env, s, cameras, image_hw, cheap_shading, length, randomize) for s in range(seed_start, last_seed + 1))
+    n_ok, n_tried, seeds_ok, seeds_failed, errors = 0, 0, [], [], {}
+    bar = tqdm(total=num_episodes, desc=f"record {env}", unit="ep", disable=not progress)
+    pool = None
+    try:
+        if num_workers > 1:
+            pool = mp.get_context("spawn").Pool(num_workers, initializer=_worker_init)
+            results = pool.imap(_worker, jobs)
+        else:
+            results = map(_worker, jobs)
+        for seed, ep in results:
+            n_tried += 1
+            if not ep.get("success"):
+                seeds_failed.append(seed)
+                if "error" in ep:
+                    errors[seed] = ep["error"]
+            else:
+                frames = ep["frames"]
+                n = len(frames["action"])
+                try:
+                    for t in range(n):
+                        ds.add_frame({**{k: v[t] for k, v in frames.items()}, "task": ep.get("task", spec.task)})
+                    ds.save_episode()
+                except BaseException:
+                    ds.clear_episode_buffer()
+                    raise
+                n_ok += 1
+                seeds_ok.append(seed)
+                bar.update(1)
+            bar.set_postfix(success=f"{n_ok}/{n_tried}")
+            if n_ok >= num_episodes:
+                break
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+        ds.finalize()
+    elapsed = time.time() - t0
+    rate = n_ok / max(n_tried, 1)
+    meta = {
+        "env": env,
+        "num_episodes": n_ok,
+        "attempts": n_tried,
+        "success_rate": rate,
+        "seeds": seeds_ok,
+        "failed_seeds": seeds_failed,
+        "errors": {str(k): v for k, v in errors.items()},
+        "image_hw": list(image_hw),
+        "cameras": list(cameras),
+        "cheap_shading": cheap_shading,
+        "episode_length": length,
+        "randomize": randomize,
+        "seconds": round(elapsed, 2),
+    }
+    (root / "meta" / "psg_recording.json").write_text(json.dumps(meta, indent=2))
+    print(f"[lerobot-psg-record] {env}: {n_ok} episodes written, success rate {rate:.1%} ({n_ok}/{n_tried}), "
+          f"{elapsed:.1f} s -> {root}")
+    if n_ok < num_episodes:
+        print(f"[lerobot-psg-record] WARNING: only {n_ok}/{num_episodes} successful episodes within the seed budget")
+    return root
+
+
+def _bool(s: str) -> bool:
+    if s.lower() in ("1", "true", "yes", "y", "on"):
+        return True
+    if s.lower() in ("0", "false", "no", "n", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"not a boolean: {s}")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="lerobot-psg-record", description=__doc__.split("\n\n")[0])
+    p.add_argument("--env", required=True, help=f"one of: {', '.join(ENV_NAMES)}")
+    p.add_argument("--num_episodes", type=int, default=50)
+    p.add_argument("--root", required=True, type=Path)
+    p.add_argument("--image_size", default="96", help="96 or HxW, e.g. 96x128")
+    p.add_argument("--cameras", default=None, help="comma-separated camera names (default: the env's first)")
+    p.add_argument("--seed_start", type=int, default=0)
+    p.add_argument("--num_workers", type=int, default=1)
+    p.add_argument("--overwrite", nargs="?", const=True, default=False, type=_bool)
+    p.add_argument("--cheap_shading", nargs="?", const=True, default=True, type=_bool)
+    p.add_argument("--episode_length", type=int, default=None)
+    p.add_argument("--repo_id", default=None)
+    p.add_argument("--randomize", nargs="?", const=True, default=False, type=_bool,
+                   help="randomize the expert's waypoints per seed (ALOHA)")
+    a = p.parse_args(argv)
+    if a.env not in ENV_SPECS:
+        p.error(f"unknown env {a.env!r}; valid envs: {', '.join(ENV_NAMES)}")
+    cameras = a.cameras or ENV_SPECS[a.env].cameras[0]
+    try:
+        record_dataset(
+            env=a.env,
+            num_episodes=a.num_episodes,
+            root=a.root,
+            image_size=_image_hw(a.image_size),
+            cameras=cameras,
+            seed_start=a.seed_start,
+            num_workers=a.num_workers,
+            overwrite=a.overwrite,
+            cheap_shading=a.cheap_shading,
+            episode_length=a.episode_length,
+            repo_id=a.repo_id,
+            randomize=a.randomize,
+        )
+    except (ValueError, FileExistsError) as e:
+        print(f"lerobot-psg-record: error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
