@@ -1,0 +1,195 @@
+"""LeRobot config of the PSG-JEPA policy: `lerobot-train --policy.type=psg_jepa`.
+
+Every LeRobot CLI imports this module at start-up (plugin discovery), so it imports nothing heavy: the encoder
+checkpoint is only opened when `frame_gap` has to be read from it, and then lazily.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, NormalizationMode
+from lerobot.optim.optimizers import AdamWConfig
+from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from lerobot_psg.world_model.config import IMAGENET_MEAN, IMAGENET_STD, SIZE_PRESETS
+
+# The encoder's geometry. With `encoder_path` these are read from the checkpoint (and saved in this policy's
+# config.json, so a reloaded policy rebuilds its encoder without opening the encoder checkpoint again); without
+# it they come from `model_size`'s preset.
+ENCODER_GEOMETRY_FIELDS = ("image_size", "patch_size", "embed_dim", "encoder_depth", "encoder_heads",
+                           "projector_hidden")
+DEFAULT_FRAME_GAP = 5  # the world model's default frameskip, used when there is no checkpoint to read it from
+
+
+@PreTrainedConfig.register_subclass("psg_jepa")
+@dataclass
+class PSGJEPAConfig(PreTrainedConfig):
+    """PSG-JEPA policy: the (grounded) JEPA image encoder + an OFT-style MLP head that regresses a whole chunk of
+    continuous actions in one forward pass, trained with L1.
+
+    Inputs per query: two frames of every camera (the current one and the one `frame_gap` steps earlier), each
+    through the shared encoder; optionally `observation.state` through a small projector and the task string
+    through an embedding (multi-task datasets).
+
+    Args:
+        encoder_path: the `pretrained_model/` folder (or lerobot-train output dir, or Hub repo id) written by
+            `lerobot-train --policy.type=psg_world_model`. Any variant works (psg, lewm, action_idm, ...). None:
+            a freshly initialized encoder of preset `model_size`.
+        model_size: encoder preset (lewm, small, cpu, tiny) when `encoder_path` is None.
+        freeze_encoder: keep the encoder fixed (weights and BatchNorm statistics); otherwise it is fine-tuned
+            jointly with the head at `encoder_lr`.
+        encoder_lr: learning rate of the encoder's parameter group. None: `optimizer_lr / 10` for a pretrained
+            encoder, `optimizer_lr` for a fresh one.
+        frame_gap: env steps between the two frames of a camera. None: the loaded world model's frameskip (the
+            step its latents were trained to predict across), or 5 without a checkpoint.
+        camera_keys: cameras fed to the encoder. None: every camera of the dataset.
+        allow_encoder_camera_mismatch: use an encoder pretrained on a camera that this policy does not see.
+        chunk_size / n_action_steps: actions predicted per query / executed open-loop before the next query.
+    """
+
+    # Encoder
+    encoder_path: str | None = None
+    encoder_revision: str | None = None
+    model_size: str = "cpu"
+    image_size: int | None = None
+    patch_size: int | None = None
+    embed_dim: int | None = None  # also the latent size fed to the head
+    encoder_depth: int | None = None
+    encoder_heads: int | None = None
+    projector_hidden: int | None = None
+    image_mean: list[float] | None = None
+    image_std: list[float] | None = None
+    encoder_camera: str | None = None  # camera the encoder was pretrained on (read from the checkpoint)
+    freeze_encoder: bool = False
+    encoder_lr: float | None = None
+    allow_encoder_camera_mismatch: bool = False
+
+    # Inputs
+    camera_keys: list[str] | None = None
+    frame_gap: int | None = None
+    use_proprio: bool = True
+    proprio_hidden_dim: int = 256
+    condition_on_task: bool = False
+    task_names: list[str] | None = None  # filled from the dataset's task list when condition_on_task
+    task_embed_dim: int = 64
+
+    # Head (OpenVLA-OFT's L1 regression head: residual MLP, one forward pass per chunk)
+    chunk_size: int = 8
+    n_action_steps: int = 8
+    head_hidden_dim: int = 1024
+    head_num_blocks: int = 4
+    head_dropout: float = 0.0
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            # The encoder resizes and normalizes images with its own saved statistics, so LeRobot passes them
+            # through as [0, 1]; ImageNet or dataset statistics here would normalize twice.
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    # Optimizer / scheduler presets (AdamW, warmup then cosine; LeRobot shrinks the schedule to --steps).
+    optimizer_lr: float = 3e-4
+    optimizer_weight_decay: float = 1e-4
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_warmup_steps: int = 500
+    scheduler_decay_steps: int = 100_000
+
+    push_to_hub: bool = False  # an offline run must never fail on the upload
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.encoder_path is None:
+            if self.model_size not in SIZE_PRESETS:
+                raise ValueError(f"Unknown model_size {self.model_size!r}. Choose one of: {', '.join(SIZE_PRESETS)}")
+            for name in ENCODER_GEOMETRY_FIELDS:
+                if getattr(self, name) is None:
+                    setattr(self, name, SIZE_PRESETS[self.model_size][name])
+            if self.image_mean is None:
+                self.image_mean = list(IMAGENET_MEAN)
+            if self.image_std is None:
+                self.image_std = list(IMAGENET_STD)
+        if self.frame_gap is None:
+            # Needed before the policy exists: lerobot-train builds the dataset (and its delta timestamps) first.
+            self.frame_gap = self._encoder_frameskip() if self.encoder_path else DEFAULT_FRAME_GAP
+        if self.frame_gap < 1:
+            raise ValueError(f"frame_gap must be >= 1, got {self.frame_gap}")
+        if self.chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
+        if not 1 <= self.n_action_steps <= self.chunk_size:
+            raise ValueError(
+                f"n_action_steps ({self.n_action_steps}) must be between 1 and chunk_size ({self.chunk_size}): the "
+                "policy executes at most one predicted chunk per query.")
+        if self.n_obs_steps != 1:
+            raise ValueError("psg_jepa sets its observation window with frame_gap; leave n_obs_steps at 1")
+
+    def _encoder_frameskip(self) -> int:
+        from lerobot_psg.pretrain.loading import load_config  # lazy: keeps CLI start-up light
+
+        wm_config, _ = load_config(self.encoder_path, self.encoder_revision)
+        return int(wm_config.frameskip)
+
+    # --- what LeRobot asks of a policy config -------------------------------------------------------------
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        # The earlier frame and the current one; LeRobot loads both for every observation.* key.
+        return [-self.frame_gap, 0]
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay,
+                           grad_clip_norm=self.optimizer_grad_clip_norm)
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            num_warmup_steps=self.scheduler_warmup_steps, num_decay_steps=self.scheduler_decay_steps,
+            peak_lr=self.optimizer_lr, decay_lr=self.optimizer_lr * 1e-2,
+        )
+
+    @property
+    def resolved_encoder_lr(self) -> float:
+        if self.encoder_lr is not None:
+            return self.encoder_lr
+        return self.optimizer_lr / 10 if self.encoder_path else self.optimizer_lr
+
+    @property
+    def cameras(self) -> list[str]:
+        return list(self.camera_keys) if self.camera_keys is not None else list(self.image_features)
+
+    @property
+    def uses_proprio(self) -> bool:
+        return self.use_proprio and self.robot_state_feature is not None
+
+    def validate_features(self) -> None:
+        available = sorted(k for k, f in self.input_features.items() if f.type is FeatureType.VISUAL)
+        if not available:
+            raise ValueError("psg_jepa needs at least one camera: the dataset has no observation.images.* feature")
+        missing = [k for k in self.cameras if k not in available]
+        if missing:
+            raise ValueError(f"camera(s) {missing} of --policy.camera_keys are not in the dataset. Cameras "
+                             f"available: {available}. Pass --policy.camera_keys=[...] with some of those.")
+        channels = {k: self.input_features[k].shape[0] for k in self.cameras}
+        if len(set(channels.values())) > 1:
+            raise ValueError(f"the cameras share one encoder, so they need the same number of channels; got "
+                             f"{channels}. Pick cameras of one kind with --policy.camera_keys=[...].")
+        if self.use_proprio and self.robot_state_feature is None:
+            raise ValueError(f"--policy.use_proprio=true needs '{OBS_STATE}' in the dataset, which has none. "
+                             "Record the dataset with observation.state, or pass --policy.use_proprio=false.")
+        if self.action_feature is None:
+            raise ValueError(f"psg_jepa needs an '{ACTION}' feature in the dataset")
+
+    @property
+    def image_channels(self) -> int:
+        return self.input_features[self.cameras[0]].shape[0]

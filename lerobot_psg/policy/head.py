@@ -1,0 +1,51 @@
+"""The OFT-style action-chunk head and the small input projectors (plain PyTorch)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class ResidualBlock(nn.Module):
+    """Pre-norm x + Dropout(ReLU(Linear(LayerNorm(x)))), as in OpenVLA-OFT's MLPResNet."""
+
+    def __init__(self, dim: int, dropout: float = 0.0):
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.linear = nn.Linear(dim, dim)
+        self.act = nn.ReLU()
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.dropout(self.act(self.linear(self.norm(x))))
+
+
+class ActionChunkHead(nn.Module):
+    """(B, in_dim) features -> (B, chunk_size, action_dim) continuous actions in one forward pass.
+
+    LayerNorm -> Linear(in, hidden) -> ReLU -> `num_blocks` residual blocks -> LayerNorm -> Linear(hidden,
+    chunk*action_dim). Predicting the chunk jointly (not autoregressively) is OFT's "parallel decoding"."""
+
+    def __init__(self, in_dim: int, chunk_size: int, action_dim: int, hidden_dim: int = 1024, num_blocks: int = 4,
+                 dropout: float = 0.0):
+        super().__init__()
+        self.chunk_size = chunk_size
+        self.action_dim = action_dim
+        self.input = nn.Sequential(nn.LayerNorm(in_dim), nn.Linear(in_dim, hidden_dim), nn.ReLU())
+        self.blocks = nn.Sequential(*(ResidualBlock(hidden_dim, dropout) for _ in range(num_blocks)))
+        self.output = nn.Sequential(nn.LayerNorm(hidden_dim), nn.Linear(hidden_dim, chunk_size * action_dim))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        out = self.output(self.blocks(self.input(features)))
+        return out.view(features.shape[0], self.chunk_size, self.action_dim)
+
+
+class ProprioProjector(nn.Module):
+    """Normalized robot state -> a feature vector of the head's input (OFT: Linear, GELU, Linear)."""
+
+    def __init__(self, state_dim: int, hidden_dim: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(state_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, hidden_dim))
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.net(state)

@@ -1,0 +1,293 @@
+"""PSG-JEPA policy: a thin LeRobot policy around `PSGJEPA` (encoder + proprio/task projectors + chunk head).
+
+The policy owns what is about LeRobot's loop (the action queue, the per-camera frame history at eval, loading
+the encoder checkpoint, parameter groups); `PSGJEPA` is tensors in, action chunks out.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from safetensors.torch import load_model
+from torch import Tensor, nn
+
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.policies.utils import log_model_loading_keys
+from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.device_utils import resolve_safetensors_device
+
+from lerobot_psg.policy.configuration_psg_jepa import ENCODER_GEOMETRY_FIELDS, PSGJEPAConfig
+from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector
+from lerobot_psg.world_model.config import WorldModelConfig
+from lerobot_psg.world_model.encoder import ImageEncoder
+
+logger = logging.getLogger(__name__)
+
+ENCODER_PREFIX = "model.encoder."
+
+
+class PSGJEPAPolicy(PreTrainedPolicy):
+    """Grounded JEPA encoder + OFT-style action-chunk head, as a LeRobot policy."""
+
+    config_class = PSGJEPAConfig
+    name = "psg_jepa"
+
+    def __init__(self, config: PSGJEPAConfig, dataset_stats=None, dataset_meta=None,
+                 load_encoder_weights: bool = True, **kwargs):
+        """`load_encoder_weights=False` (what `from_pretrained` passes) builds the encoder from the geometry saved
+        in the config instead of opening `encoder_path`: a full policy checkpoint already holds its weights."""
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        if dataset_meta is not None:
+            _check_dataset_has_features(config, dataset_meta)
+            if config.condition_on_task and config.task_names is None:
+                config.task_names = [str(t) for t in dataset_meta.tasks.index]
+
+        pretrained_encoder = None
+        if config.encoder_path is not None and load_encoder_weights:
+            pretrained_encoder = _load_pretrained_encoder(config)
+        elif config.embed_dim is None:
+            raise ValueError(
+                "this psg_jepa config has encoder_path set but no encoder geometry (embed_dim etc.), so the "
+                "encoder can be neither rebuilt nor loaded. Build the policy with load_encoder_weights=True, or "
+                "reload it from a checkpoint that lerobot-train wrote.")
+
+        self.model = PSGJEPA(config)
+        if pretrained_encoder is not None:
+            self.model.encoder.load_state_dict(pretrained_encoder.state_dict(), strict=True)
+        if config.freeze_encoder:
+            self.model.encoder.requires_grad_(False)
+        self.reset()
+
+    # --- loading -----------------------------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs):
+        # The checkpoint's model.safetensors holds the (possibly fine-tuned) encoder: never refetch encoder_path.
+        kwargs.setdefault("load_encoder_weights", False)
+        return super().from_pretrained(pretrained_name_or_path, **kwargs)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        missing, unexpected = load_model(model, model_file, strict=False,
+                                                       device=resolve_safetensors_device(map_location))
+        log_model_loading_keys(missing, unexpected)
+        if missing or unexpected:
+            # LeRobot only logs these; a policy with a silently re-initialized encoder or head would act randomly.
+            raise ValueError(f"{model_file} does not fit this psg_jepa config: missing {missing[:5]}, unexpected "
+                             f"{unexpected[:5]}. Was it written by a psg_jepa policy with the same config.json?")
+        return model
+
+    # --- LeRobot contract ----------------------------------------------------------------------------------
+    def get_optim_params(self) -> list[dict]:
+        encoder = [p for n, p in self.named_parameters() if n.startswith(ENCODER_PREFIX) and p.requires_grad]
+        rest = [p for n, p in self.named_parameters() if not n.startswith(ENCODER_PREFIX) and p.requires_grad]
+        groups = [{"params": rest}]
+        if encoder:
+            groups.append({"params": encoder, "lr": self.config.resolved_encoder_lr})
+        return groups
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.config.freeze_encoder:
+            # A frozen encoder also keeps its BatchNorm statistics: they are part of what was pretrained.
+            self.model.encoder.eval()
+        return self
+
+    def reset(self):
+        """Called by lerobot-eval at every episode start."""
+        self._action_queue: deque[Tensor] = deque([], maxlen=self.config.n_action_steps)
+        # Per camera, the last frame_gap + 1 frames; the oldest is the "earlier" frame of the next query. At an
+        # episode start it is the first frame repeated, which is what the dataset's padded windows hold too.
+        self._frame_history: dict[str, deque[Tensor]] = {
+            key: deque([], maxlen=self.config.frame_gap + 1) for key in self.config.cameras
+        }
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """One action per env step; a chunk is predicted every `n_action_steps` steps."""
+        self.eval()
+        self._remember_frames(batch)  # every step, so the earlier frame is exactly frame_gap steps back
+        if len(self._action_queue) == 0:
+            batch = dict(batch)
+            for key, history in self._frame_history.items():
+                batch[key] = torch.stack([history[0], history[-1]], dim=1)
+            actions = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
+            self._action_queue.extend(actions.transpose(0, 1))
+        return self._action_queue.popleft()
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """(B, chunk_size, action_dim), normalized. Cameras given as (B, C, H, W) count as a still scene (both
+        frames equal); (B, 2, C, H, W) are (earlier, current)."""
+        self.eval()
+        return self.model(*self._model_inputs(batch))
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        actions_hat = self.model(*self._model_inputs(batch))
+        abs_err = F.l1_loss(actions_hat, batch[ACTION], reduction="none")
+        if "action_is_pad" in batch:  # steps past the episode's end are padding, not targets
+            valid = ~batch["action_is_pad"].unsqueeze(-1)
+        else:
+            valid = torch.ones_like(abs_err[..., :1], dtype=torch.bool)
+        l1_loss = (abs_err * valid).sum() / (valid.sum() * abs_err.shape[-1]).clamp_min(1)
+        return l1_loss, {"l1_loss": l1_loss.item()}
+
+    # --- batch -> tensors --------------------------------------------------------------------------------
+    def _remember_frames(self, batch: dict[str, Tensor]) -> None:
+        _check_cameras_present(self.config, batch)
+        for key, history in self._frame_history.items():
+            frame = batch[key]
+            if frame.ndim != 4:
+                raise ValueError(f"select_action expects one frame per camera, (B, C, H, W); got {key} of shape "
+                                 f"{tuple(frame.shape)}")
+            if history and history[-1].shape[0] != frame.shape[0]:
+                raise ValueError(f"batch size changed from {history[-1].shape[0]} to {frame.shape[0]} within an "
+                                 "episode; call policy.reset() when the env is reset")
+            if not history:
+                history.extend([frame] * self.config.frame_gap)
+            history.append(frame)
+
+    def _model_inputs(self, batch: dict[str, Tensor]):
+        cfg = self.config
+        _check_cameras_present(cfg, batch)
+        images = []
+        for key in cfg.cameras:
+            x = batch[key]
+            if x.ndim == 4:
+                x = torch.stack([x, x], dim=1)
+            if x.ndim != 5 or x.shape[1] != 2:
+                raise ValueError(f"{key}: expected (B, C, H, W) or (B, 2, C, H, W) (earlier, current frame), got "
+                                 f"{tuple(x.shape)}")
+            images.append(x)
+        state = None
+        if cfg.uses_proprio:
+            if OBS_STATE not in batch:
+                raise ValueError(f"this policy was trained with '{OBS_STATE}' (use_proprio=true) but the "
+                                 f"observation has no such key (got {sorted(batch)}). Use an env that reports the "
+                                 "robot state (for gym-aloha: obs_type=pixels_agent_pos).")
+            state = batch[OBS_STATE]
+            if state.ndim == 3:  # (B, 2, S) from the dataset's two-frame window: the current state
+                state = state[:, -1]
+        task_ids = None
+        if cfg.condition_on_task:
+            task_ids = self._task_ids(batch.get("task"), images[0].shape[0], images[0].device)
+        return images, state, task_ids
+
+    def _task_ids(self, tasks, batch_size: int, device) -> Tensor:
+        names = self.config.task_names or []
+        if tasks is None:
+            raise ValueError("condition_on_task=true but the batch has no 'task' strings")
+        if isinstance(tasks, str):
+            tasks = [tasks] * batch_size
+        unknown = sorted({t for t in tasks if t not in names})
+        if unknown:
+            raise ValueError(f"task(s) {unknown} were not in the training data; known tasks: {names}")
+        return torch.tensor([names.index(t) for t in tasks], device=device)
+
+
+class PSGJEPA(nn.Module):
+    """Encoder over (earlier, current) frames of each camera, [+ proprio, + task] -> action chunk."""
+
+    def __init__(self, config: PSGJEPAConfig):
+        super().__init__()
+        self.config = config
+        self.encoder = ImageEncoder(WorldModelConfig(
+            **{name: getattr(config, name) for name in ENCODER_GEOMETRY_FIELDS},
+            in_channels=config.image_channels,
+            image_mean=tuple(config.image_mean), image_std=tuple(config.image_std),
+        ))
+        in_dim = len(config.cameras) * 2 * self.encoder.latent_dim
+        self.proprio_projector = None
+        if config.uses_proprio:
+            state_dim = config.robot_state_feature.shape[0]
+            self.proprio_projector = ProprioProjector(state_dim, config.proprio_hidden_dim)
+            in_dim += config.proprio_hidden_dim
+        self.task_embedding = None
+        if config.condition_on_task:
+            if not config.task_names:
+                raise ValueError("condition_on_task=true needs the dataset's task list (build the policy with "
+                                 "dataset_meta, as lerobot-train does, or set --policy.task_names=[...])")
+            self.task_embedding = nn.Embedding(len(config.task_names), config.task_embed_dim)
+            in_dim += config.task_embed_dim
+        self.head = ActionChunkHead(in_dim, config.chunk_size, config.action_feature.shape[0],
+                                    config.head_hidden_dim, config.head_num_blocks, config.head_dropout)
+
+    def encode(self, images: list[Tensor]) -> Tensor:
+        """List over cameras of (B, 2, C, H, W) -> (B, cameras * 2 * D)."""
+        frozen = self.config.freeze_encoder
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
+            # One call per camera: cameras may differ in resolution; the encoder resizes each itself.
+            latents = [self.encoder(x).flatten(1) for x in images]
+        return torch.cat(latents, dim=-1)
+
+    def forward(self, images: list[Tensor], state: Tensor | None = None, task_ids: Tensor | None = None) -> Tensor:
+        features = [self.encode(images)]
+        if self.proprio_projector is not None:
+            features.append(self.proprio_projector(state))
+        if self.task_embedding is not None:
+            features.append(self.task_embedding(task_ids))
+        return self.head(torch.cat(features, dim=-1))
+
+
+# --- checks with actionable errors ---------------------------------------------------------------------------
+def _check_cameras_present(config: PSGJEPAConfig, batch: dict) -> None:
+    missing = [k for k in config.cameras if k not in batch]
+    if missing:
+        given = sorted(k for k in batch if k.startswith("observation.images."))
+        raise ValueError(
+            f"camera(s) {missing} that this policy was trained on are missing from the observation (cameras "
+            f"given: {given}). Evaluate with an env that renders them (e.g. --env.cameras=[...] for aloha_fast), "
+            "or map differently named cameras with --rename_map='{\"observation.images.<env cam>\": "
+            f"\"{missing[0]}\"}}'.")
+
+
+def _check_dataset_has_features(config: PSGJEPAConfig, dataset_meta) -> None:
+    """The config may come from a file or an earlier checkpoint; its declared inputs must exist in the dataset."""
+    needed = list(config.cameras) + ([OBS_STATE] if config.uses_proprio else []) + [ACTION]
+    missing = [k for k in needed if k not in dataset_meta.features]
+    if missing:
+        raise ValueError(
+            f"the dataset {getattr(dataset_meta, 'repo_id', '')} lacks feature(s) {missing} that this psg_jepa "
+            f"config declares (dataset features: {sorted(dataset_meta.features)}). Use a dataset that has them, "
+            "or adjust --policy.camera_keys / --policy.use_proprio=false.")
+
+
+def _load_pretrained_encoder(config: PSGJEPAConfig) -> ImageEncoder:
+    """Open the pretraining checkpoint, check it fits this policy, copy its geometry into the config."""
+    from lerobot_psg.pretrain.loading import load_config, load_encoder
+
+    wm_config, ckpt = load_config(config.encoder_path, config.encoder_revision)
+    wm = wm_config.to_world_model_config()
+    source = f"encoder checkpoint {config.encoder_path}"
+    camera = wm_config.camera_key
+    if wm.in_channels != config.image_channels:
+        raise ValueError(
+            f"{source} was pretrained on {wm.in_channels}-channel images ({camera}), but this policy's cameras "
+            f"{config.cameras} have {config.image_channels} channels. Pretrain an encoder on this kind of camera, "
+            "or pick matching cameras with --policy.camera_keys=[...].")
+    if camera not in config.cameras and not config.allow_encoder_camera_mismatch:
+        raise ValueError(
+            f"{source} was pretrained on camera {camera!r}, which is not among this policy's cameras "
+            f"{config.cameras}. Use a dataset with that camera (or --rename_map it), include it in "
+            "--policy.camera_keys, or pass --policy.allow_encoder_camera_mismatch=true to apply the encoder to "
+            "other views anyway.")
+    for name in ENCODER_GEOMETRY_FIELDS:
+        value, expected = getattr(config, name), getattr(wm, name)
+        if value is not None and value != expected:
+            what = " (the latent size the head is built for)" if name == "embed_dim" else ""
+            raise ValueError(
+                f"--policy.{name}={value}{what} does not match the {source}, which has {name}={expected}. Drop "
+                f"--policy.{name} (the encoder geometry is read from the checkpoint) or pass an encoder "
+                "checkpoint of that size.")
+        setattr(config, name, expected)
+    config.image_mean, config.image_std = list(wm.image_mean), list(wm.image_std)
+    config.encoder_camera = camera
+    encoder = load_encoder(ckpt)
+    logger.info("Loaded the %s encoder (latent %d, %d px) from %s", wm_config.variant, encoder.latent_dim,
+                wm.image_size, ckpt)
+    return encoder
