@@ -74,12 +74,12 @@ class PSGJEPAPolicy(PreTrainedPolicy):
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
         missing, unexpected = load_model(model, model_file, strict=False,
-                                                       device=resolve_safetensors_device(map_location))
+                                         device=resolve_safetensors_device(map_location))
         log_model_loading_keys(missing, unexpected)
         if missing or unexpected:
             # LeRobot only logs these; a policy with a silently re-initialized encoder or head would act randomly.
-            raise ValueError(f"{model_file} does not fit this psg_jepa config: missing {missing[:5]}, unexpected "
-                             f"{unexpected[:5]}. Was it written by a psg_jepa policy with the same config.json?")
+            raise ValueError(f"{model_file} does not fit this psg_jepa config: missing {sorted(missing)[:5]}, unexpected "
+                             f"{sorted(unexpected)[:5]}. Was it written by a psg_jepa policy with the same config.json?")
         return model
 
     # --- LeRobot contract ----------------------------------------------------------------------------------

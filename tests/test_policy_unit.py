@@ -1,0 +1,323 @@
+"""psg_jepa policy in-process: chunk shapes and the action queue, frame history, encoder loading (local folder and
+offline Hub cache), freezing and parameter groups, save/load, and the errors for input that does not fit."""
+
+import shutil
+from types import SimpleNamespace
+
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.optim.optimizers import AdamWConfig
+from safetensors.torch import load_file
+
+from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
+from lerobot_psg.policy.processor_psg_jepa import make_psg_jepa_pre_post_processors
+from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+from lerobot_psg.pretrain.modeling_psg_world_model import PSGWorldModelPolicy
+
+CAM = "observation.images.top"
+H, W, S, A = 24, 32, 2, 2
+
+
+def features(cameras=(CAM,), channels=3, state=True):
+    inputs = {cam: PolicyFeature(type=FeatureType.VISUAL, shape=(channels, H, W)) for cam in cameras}
+    if state:
+        inputs["observation.state"] = PolicyFeature(type=FeatureType.STATE, shape=(S,))
+    return inputs, {"action": PolicyFeature(type=FeatureType.ACTION, shape=(A,))}
+
+
+def make_config(**kwargs) -> PSGJEPAConfig:
+    cameras = kwargs.pop("cameras", (CAM,))
+    channels = kwargs.pop("channels", 3)
+    state = kwargs.pop("state", True)
+    inputs, outputs = features(cameras, channels, state)
+    kwargs.setdefault("model_size", "tiny")
+    kwargs.setdefault("head_hidden_dim", 64)
+    return PSGJEPAConfig(input_features=inputs, output_features=outputs, device="cpu", **kwargs)
+
+
+@pytest.fixture(scope="module")
+def encoder_ckpt(tmp_path_factory):
+    """A pretraining-stage checkpoint laid out as lerobot-train writes it (`<out>/pretrained_model/`), with
+    non-default BatchNorm statistics so that 'loaded' cannot be confused with 'freshly initialized'."""
+    inputs, outputs = features()
+    inputs["observation.state"] = PolicyFeature(type=FeatureType.STATE, shape=(S,))
+    cfg = PSGWorldModelConfig(model_size="tiny", frameskip=3, sigreg_num_proj=16, input_features=inputs,
+                              output_features=outputs, device="cpu")
+    wm = PSGWorldModelPolicy(cfg)
+    bn = wm.model.encoder.projector.net[1]
+    bn.running_mean.uniform_(-1, 1)
+    bn.running_var.uniform_(0.5, 2)
+    out = tmp_path_factory.mktemp("wm") / "run"
+    wm.save_pretrained(out / "pretrained_model")
+    return out
+
+
+def frames(batch=2, h=H, w=W, value=None):
+    x = torch.rand(batch, 3, h, w) if value is None else torch.full((batch, 3, h, w), value)
+    return {CAM: x, "observation.state": torch.randn(batch, S)}
+
+
+def train_batch(batch=3, chunk=8):
+    return {CAM: torch.rand(batch, 2, 3, H, W), "observation.state": torch.randn(batch, 2, S),
+            "action": torch.randn(batch, chunk, A), "action_is_pad": torch.zeros(batch, chunk, dtype=torch.bool)}
+
+
+# --- chunks, queue, frame history ----------------------------------------------------------------------------
+def test_predict_action_chunk_shape_and_loss():
+    policy = PSGJEPAPolicy(make_config(chunk_size=8, n_action_steps=8))
+    assert policy.predict_action_chunk(frames(batch=3)).shape == (3, 8, A)
+    batch = train_batch(chunk=8)
+    loss, logs = policy.forward(batch)
+    assert loss.ndim == 0 and set(logs) == {"l1_loss"} and isinstance(logs["l1_loss"], float)
+    # Padded steps carry no target: changing them leaves the loss unchanged.
+    batch["action_is_pad"][:, 5:] = True
+    loss_a, _ = policy.forward(batch)
+    batch["action"][:, 5:] += 100.0
+    loss_b, _ = policy.forward(batch)
+    assert torch.allclose(loss_a, loss_b)
+
+
+def test_select_action_queue_queries_every_n_action_steps():
+    policy = PSGJEPAPolicy(make_config(chunk_size=8, n_action_steps=5))
+    chunks = []
+    real_forward = policy.model.forward
+
+    def spy(*args, **kwargs):
+        out = real_forward(*args, **kwargs)
+        chunks.append(out)
+        return out
+
+    policy.model.forward = spy
+    obs = frames()
+    actions = [policy.select_action(obs) for _ in range(12)]
+    assert len(chunks) == 3  # steps 0, 5, 10
+    assert all(a.shape == (2, A) for a in actions)
+    for i, a in enumerate(actions):
+        assert torch.equal(a, chunks[i // 5][:, i % 5])  # chunk executed in order, the rest dropped
+    policy.reset()
+    policy.select_action(obs)
+    assert len(chunks) == 4  # reset empties the queue
+
+
+def test_select_action_pairs_current_frame_with_the_one_frame_gap_steps_back():
+    policy = PSGJEPAPolicy(make_config(frame_gap=2, chunk_size=1, n_action_steps=1))
+    seen = []
+    real_forward = policy.model.forward
+    policy.model.forward = lambda images, *a, **k: (seen.append(images[0].clone()), real_forward(images, *a, **k))[1]
+    for t in range(5):
+        policy.select_action(frames(value=float(t) / 10))
+    earlier = [float(x[0, 0, 0, 0, 0]) * 10 for x in seen]
+    current = [float(x[0, 1, 0, 0, 0]) * 10 for x in seen]
+    assert current == pytest.approx([0, 1, 2, 3, 4])
+    # At the episode start the earlier frame is the first one, as in the dataset's padded windows.
+    assert earlier == pytest.approx([0, 0, 0, 1, 2])
+
+
+def test_any_input_resolution_runs():
+    """A policy trained on 24x32 frames runs on the stock ALOHA env's 480x640: the encoder resizes."""
+    policy = PSGJEPAPolicy(make_config())
+    assert policy.select_action(frames(batch=1, h=480, w=640)).shape == (1, A)
+
+
+def test_two_cameras_share_one_encoder():
+    cams = (CAM, "observation.images.wrist")
+    policy = PSGJEPAPolicy(make_config(cameras=cams))
+    obs = {CAM: torch.rand(2, 3, H, W), cams[1]: torch.rand(2, 3, 12, 16), "observation.state": torch.randn(2, S)}
+    assert policy.predict_action_chunk(obs).shape == (2, 8, A)
+    latent = policy.model.encoder.latent_dim
+    assert policy.model.head.input[0].normalized_shape == (2 * 2 * latent + policy.config.proprio_hidden_dim,)
+
+
+def test_task_conditioning():
+    policy = PSGJEPAPolicy(make_config(condition_on_task=True, task_names=["pick", "place"]))
+    obs = {**frames(), "task": ["pick", "place"]}
+    a, b = policy.predict_action_chunk(obs)
+    obs["task"] = ["pick", "pick"]
+    assert not torch.equal(policy.predict_action_chunk(obs)[1], b)
+    with pytest.raises(ValueError, match=r"'stack'\] were not in the training data; known tasks"):
+        policy.predict_action_chunk({**frames(), "task": ["stack", "pick"]})
+
+
+# --- encoder loading -----------------------------------------------------------------------------------------
+def assert_encoder_equals_checkpoint(policy, ckpt_dir):
+    saved = load_file(ckpt_dir / "model.safetensors")
+    state = policy.model.encoder.state_dict()
+    assert {f"model.encoder.{k}" for k in state} == {k for k in saved if k.startswith("model.encoder.")}
+    for k, v in state.items():
+        assert torch.equal(v, saved[f"model.encoder.{k}"]), k
+
+
+def test_encoder_weights_equal_the_checkpoint_and_geometry_is_read_from_it(encoder_ckpt):
+    config = make_config(encoder_path=str(encoder_ckpt), model_size="lewm")  # model_size ignored with a checkpoint
+    assert config.frame_gap == 3  # the world model's frameskip
+    policy = PSGJEPAPolicy(config)
+    assert_encoder_equals_checkpoint(policy, encoder_ckpt / "pretrained_model")
+    assert (config.image_size, config.embed_dim, config.encoder_camera) == (32, 32, CAM)
+    assert PSGJEPAPolicy(make_config(frame_gap=1, encoder_path=str(encoder_ckpt))).config.frame_gap == 1
+
+
+def test_fresh_encoder_without_encoder_path():
+    config = make_config(model_size="tiny")
+    assert config.frame_gap == 5 and config.embed_dim == 32
+    policy = PSGJEPAPolicy(config)
+    assert policy.get_optim_params()[1]["lr"] == config.optimizer_lr  # a fresh encoder learns at full rate
+
+
+def test_hub_repo_id_from_the_offline_cache_layout(encoder_ckpt, tmp_path, monkeypatch):
+    cache = tmp_path / "hub"
+    commit = "89abcdef0123456789abcdef0123456789abcdef"
+    repo = cache / "models--psg--world-model-tiny"
+    shutil.copytree(encoder_ckpt / "pretrained_model", repo / "snapshots" / commit)
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text(commit)
+    import huggingface_hub.constants as hc
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("HF_HUB_CACHE", str(cache))
+    monkeypatch.setattr(hc, "HF_HUB_CACHE", str(cache))
+    monkeypatch.setattr(hc, "HF_HUB_OFFLINE", True)
+    policy = PSGJEPAPolicy(make_config(encoder_path="psg/world-model-tiny"))
+    assert policy.config.frame_gap == 3
+    assert_encoder_equals_checkpoint(policy, encoder_ckpt / "pretrained_model")
+
+    # A whole policy checkpoint as a Hub repo: loads from the cache, and never reopens encoder_path.
+    policy_commit = "0123456789abcdef0123456789abcdef01234567"
+    policy_repo = cache / "models--psg--jepa-tiny"
+    policy.save_pretrained(policy_repo / "snapshots" / policy_commit)
+    (policy_repo / "refs").mkdir()
+    (policy_repo / "refs" / "main").write_text(policy_commit)
+    shutil.rmtree(repo)  # the encoder repo is gone from the cache
+    reloaded = PSGJEPAPolicy.from_pretrained("psg/jepa-tiny")
+    obs = frames()
+    assert torch.equal(reloaded.predict_action_chunk(obs), policy.predict_action_chunk(obs))
+
+
+def test_save_load_round_trip_without_the_encoder_checkpoint(encoder_ckpt, tmp_path):
+    src = tmp_path / "wm"
+    shutil.copytree(encoder_ckpt, src)
+    policy = PSGJEPAPolicy(make_config(encoder_path=str(src), chunk_size=6, n_action_steps=3))
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.01 * torch.randn_like(p))  # as after training: differs from both init and encoder checkpoint
+    policy.save_pretrained(tmp_path / "policy")
+    shutil.rmtree(src)  # reloading must not need it (eval on another machine, offline)
+    reloaded = PSGJEPAPolicy.from_pretrained(tmp_path / "policy")
+    assert not reloaded.training
+    for (k, v), (k2, v2) in zip(policy.state_dict().items(), reloaded.state_dict().items(), strict=True):
+        assert k == k2 and torch.equal(v, v2), k
+    assert (reloaded.config.chunk_size, reloaded.config.n_action_steps, reloaded.config.frame_gap) == (6, 3, 3)
+    obs = frames()
+    assert torch.equal(policy.predict_action_chunk(obs), reloaded.predict_action_chunk(obs))
+
+
+def test_reload_refuses_weights_that_do_not_fit(tmp_path):
+    PSGJEPAPolicy(make_config(head_hidden_dim=64)).save_pretrained(tmp_path / "a")
+    config = PSGJEPAConfig.from_pretrained(tmp_path / "a")
+    config.head_num_blocks = 2  # weights of 4 blocks, config of 2
+    with pytest.raises(ValueError, match="does not fit this psg_jepa config"):
+        PSGJEPAPolicy.from_pretrained(tmp_path / "a", config=config)
+
+
+# --- freezing and parameter groups ---------------------------------------------------------------------------
+def test_frozen_encoder_gets_no_gradient_and_keeps_its_statistics(encoder_ckpt):
+    policy = PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), freeze_encoder=True))
+    policy.train()
+    assert not policy.model.encoder.training and policy.model.head.training
+    bn = policy.model.encoder.projector.net[1]
+    stats = bn.running_mean.clone()
+    loss, _ = policy.forward(train_batch())
+    loss.backward()
+    assert all(p.grad is None for p in policy.model.encoder.parameters())
+    assert all(p.grad is not None for p in policy.model.head.parameters())
+    assert torch.equal(bn.running_mean, stats)
+    groups = policy.get_optim_params()
+    assert len(groups) == 1
+    encoder_ids = {id(p) for p in policy.model.encoder.parameters()}
+    assert not encoder_ids & {id(p) for p in groups[0]["params"]}
+
+
+def test_unfrozen_encoder_trains_in_its_own_group_at_encoder_lr(encoder_ckpt):
+    policy = PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), encoder_lr=1e-5, optimizer_lr=1e-3))
+    groups = policy.get_optim_params()
+    assert len(groups) == 2
+    assert {id(p) for p in groups[1]["params"]} == {id(p) for p in policy.model.encoder.parameters()}
+    assert sum(len(g["params"]) for g in groups) == len(list(policy.parameters()))
+    optimizer = policy.config.get_optimizer_preset().build(groups)
+    assert [g["lr"] for g in optimizer.param_groups] == [1e-3, 1e-5]
+    loss, _ = policy.forward(train_batch())
+    loss.backward()
+    assert all(p.grad is not None for p in policy.model.encoder.vit.parameters() if p.requires_grad)
+    # Default for a pretrained encoder: a tenth of the head's rate.
+    default = PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), optimizer_lr=1e-3))
+    assert default.get_optim_params()[1]["lr"] == pytest.approx(1e-4)
+    assert isinstance(default.config.get_optimizer_preset(), AdamWConfig)
+
+
+# --- processors ----------------------------------------------------------------------------------------------
+def test_processors_pass_images_through_and_normalize_state_and_action():
+    config = make_config()
+    stats = {CAM: {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.1)},
+             "observation.state": {"mean": torch.tensor([1.0, 2.0]), "std": torch.tensor([2.0, 2.0])},
+             "action": {"mean": torch.tensor([1.0, -1.0]), "std": torch.tensor([0.5, 0.5])}}
+    pre, post = make_psg_jepa_pre_post_processors(config, dataset_stats=stats)
+    obs = {CAM: torch.rand(3, H, W), "observation.state": torch.tensor([3.0, 2.0])}
+    out = pre(dict(obs))
+    assert torch.equal(out[CAM][0], obs[CAM])  # the encoder normalizes images itself
+    assert torch.allclose(out["observation.state"], torch.tensor([[1.0, 0.0]]))
+    assert torch.allclose(post(torch.zeros(1, A)), torch.tensor([[1.0, -1.0]]))
+
+
+# --- bad input -----------------------------------------------------------------------------------------------
+def test_error_encoder_channels_do_not_fit(encoder_ckpt):
+    with pytest.raises(ValueError, match=r"pretrained on 3-channel images .* have 1 channels.*--policy.camera_keys"):
+        PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), channels=1))
+
+
+def test_error_encoder_camera_not_among_the_policy_cameras(encoder_ckpt):
+    wrist = "observation.images.wrist"
+    with pytest.raises(ValueError, match=r"pretrained on camera 'observation.images.top'.*allow_encoder_camera_mismatch"):
+        PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), cameras=(wrist,)))
+    policy = PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), cameras=(wrist,),
+                                       allow_encoder_camera_mismatch=True))
+    assert policy.config.encoder_camera == CAM
+
+
+def test_error_latent_size_does_not_fit(encoder_ckpt):
+    with pytest.raises(ValueError, match=r"--policy.embed_dim=64 \(the latent size .* has embed_dim=32. Drop"):
+        PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), embed_dim=64))
+
+
+def test_error_not_a_world_model_checkpoint(tmp_path):
+    PSGJEPAPolicy(make_config()).save_pretrained(tmp_path / "policy")
+    with pytest.raises(ValueError, match="'psg_jepa' checkpoint, not a psg_world_model"):
+        make_config(encoder_path=str(tmp_path / "policy"))
+
+
+def test_error_dataset_lacks_a_declared_feature():
+    with pytest.raises(ValueError, match=r"needs 'observation.state'.*--policy.use_proprio=false"):
+        PSGJEPAPolicy(make_config(state=False))
+    assert PSGJEPAPolicy(make_config(state=False, use_proprio=False)).model.proprio_projector is None
+    with pytest.raises(ValueError, match=r"\['observation.images.wrist'\] of --policy.camera_keys are not in"):
+        PSGJEPAPolicy(make_config(camera_keys=["observation.images.wrist"]))
+    # A config from an earlier run (input_features fixed) meeting a dataset without its camera.
+    meta = SimpleNamespace(repo_id="local/other", features={"observation.images.front": {}, "observation.state": {},
+                                                            "action": {}}, tasks=None)
+    with pytest.raises(ValueError, match=r"lacks feature\(s\) \['observation.images.top'\]"):
+        PSGJEPAPolicy(make_config(), dataset_meta=meta)
+
+
+def test_error_missing_camera_at_eval():
+    policy = PSGJEPAPolicy(make_config())
+    obs = {"observation.images.front": torch.rand(1, 3, H, W), "observation.state": torch.randn(1, S)}
+    with pytest.raises(ValueError, match=r"\['observation.images.top'\] that this policy was trained on are missing"
+                                         r".*--rename_map"):
+        policy.select_action(obs)
+    with pytest.raises(ValueError, match="has no such key"):
+        policy.select_action({CAM: torch.rand(1, 3, H, W)})
+
+
+def test_error_bad_chunk_settings():
+    with pytest.raises(ValueError, match="n_action_steps"):
+        make_config(chunk_size=4, n_action_steps=8)
