@@ -31,7 +31,7 @@ FETCH_ARM_JOINTS = [
     "wrist_flex",
     "wrist_roll",
 ]
-FETCH_CAMERAS = ("front", "head_camera_rgb", "gripper_camera_rgb")
+FETCH_CAMERAS = ("front", "external_camera_0", "head_camera_rgb", "gripper_camera_rgb")
 
 
 @dataclass(frozen=True)
