@@ -93,8 +93,14 @@ def record_dataset(
     randomize: bool = False,
     max_attempts: int | None = None,
     progress: bool = True,
+    require_success: bool = True,
 ) -> Path:
-    """Record ``num_episodes`` successful episodes of ``env`` into a LeRobotDataset at ``root``; returns ``root``."""
+    """Record ``num_episodes`` successful episodes of ``env`` into a LeRobotDataset at ``root``; returns ``root``.
+
+    ``require_success=False`` also keeps unsuccessful (but complete) episodes: for tiny truncated test fixtures,
+    e.g. ``record_dataset("aloha_transfer_cube", 2, root, image_size=64, episode_length=100,
+    require_success=False)``. Crashed episodes are never written.
+    """
     if env not in ENV_SPECS:
         raise ValueError(f"unknown env {env!r}; valid envs: {', '.join(ENV_NAMES)}")
     spec = ENV_SPECS[env]
@@ -133,7 +139,7 @@ def record_dataset(
         use_videos=True,
     )
     jobs = ((env, s, cameras, image_hw, cheap_shading, length, randomize) for s in range(seed_start, last_seed + 1))
-    n_ok, n_tried, seeds_ok, seeds_failed, errors = 0, 0, [], [], {}
+    n_ok, n_succ, n_tried, seeds_ok, seeds_failed, errors = 0, 0, 0, [], [], {}
     bar = tqdm(total=num_episodes, desc=f"record {env}", unit="ep", disable=not progress)
     pool = None
     try:
@@ -144,11 +150,12 @@ def record_dataset(
             results = map(_worker, jobs)
         for seed, ep in results:
             n_tried += 1
+            n_succ += int(bool(ep.get("success")))
             if not ep.get("success"):
                 seeds_failed.append(seed)
                 if "error" in ep:
                     errors[seed] = ep["error"]
-            else:
+            if "frames" in ep and (ep.get("success") or not require_success):
                 frames = ep["frames"]
                 n = len(frames["action"])
                 try:
@@ -161,7 +168,7 @@ def record_dataset(
                 n_ok += 1
                 seeds_ok.append(seed)
                 bar.update(1)
-            bar.set_postfix(success=f"{n_ok}/{n_tried}")
+            bar.set_postfix(success=f"{n_succ}/{n_tried}")
             if n_ok >= num_episodes:
                 break
     finally:
@@ -171,7 +178,7 @@ def record_dataset(
             pool.join()
         ds.finalize()
     elapsed = time.time() - t0
-    rate = n_ok / max(n_tried, 1)
+    rate = n_succ / max(n_tried, 1)
     meta = {
         "env": env,
         "num_episodes": n_ok,
@@ -185,13 +192,14 @@ def record_dataset(
         "cheap_shading": cheap_shading,
         "episode_length": length,
         "randomize": randomize,
+        "require_success": require_success,
         "seconds": round(elapsed, 2),
     }
     (root / "meta" / "psg_recording.json").write_text(json.dumps(meta, indent=2))
-    print(f"[lerobot-psg-record] {env}: {n_ok} episodes written, success rate {rate:.1%} ({n_ok}/{n_tried}), "
+    print(f"[lerobot-psg-record] {env}: {n_ok} episodes written, success rate {rate:.1%} ({n_succ}/{n_tried}), "
           f"{elapsed:.1f} s -> {root}")
     if n_ok < num_episodes:
-        print(f"[lerobot-psg-record] WARNING: only {n_ok}/{num_episodes} successful episodes within the seed budget")
+        print(f"[lerobot-psg-record] WARNING: only {n_ok}/{num_episodes} episodes within the seed budget")
     return root
 
 
@@ -216,6 +224,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--cheap_shading", nargs="?", const=True, default=True, type=_bool)
     p.add_argument("--episode_length", type=int, default=None)
     p.add_argument("--repo_id", default=None)
+    p.add_argument("--keep_failed", nargs="?", const=True, default=False, type=_bool,
+                   help="also write complete but unsuccessful episodes (for truncated test fixtures)")
     p.add_argument("--randomize", nargs="?", const=True, default=False, type=_bool,
                    help="randomize the expert's waypoints per seed (ALOHA)")
     a = p.parse_args(argv)
@@ -236,6 +246,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             episode_length=a.episode_length,
             repo_id=a.repo_id,
             randomize=a.randomize,
+            require_success=not a.keep_failed,
         )
     except (ValueError, FileExistsError) as e:
         print(f"lerobot-psg-record: error: {e}", file=sys.stderr)

@@ -1,0 +1,101 @@
+"""Recorder: tiny datasets of every env load with LeRobotDataset and yield the declared shapes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lerobot_psg.sim.features import ENV_SPECS, JOINT_INDICES, PAIR_TARGETS, PROBE_TARGETS, dataset_features
+from lerobot_psg.sim.record import main, record_dataset
+
+
+def _load(root, repo_id):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(repo_id, root=root, video_backend="pyav")
+
+
+def _check_shapes(ds, env, hw, cameras):
+    feats = dataset_features(env, hw, cameras)
+    item = ds[len(ds) // 2]
+    for key, ft in feats.items():
+        shape = tuple(item[key].shape)
+        if ft["dtype"] == "video":
+            assert shape == (3, *hw), (key, shape)
+            assert 0.0 <= float(item[key].min()) and float(item[key].max()) <= 1.0
+        else:  # LeRobot returns 1-element features as 0-d tensors
+            assert shape == tuple(ft["shape"]) or (shape == () and tuple(ft["shape"]) == (1,)), (key, shape)
+    assert isinstance(item["task"], str) and item["task"]
+    return item
+
+
+@pytest.fixture(scope="module")
+def tiny_aloha(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sim") / "tc"
+    return record_dataset("aloha_transfer_cube", 2, root, image_size=64, episode_length=250)
+
+
+def test_tiny_aloha_dataset(tiny_aloha):
+    ds = _load(tiny_aloha, "local/aloha_transfer_cube")
+    assert ds.num_episodes == 2 and len(ds) == 500 and ds.fps == 50
+    item = _check_shapes(ds, "aloha_transfer_cube", (64, 64), ("top",))
+    meta = json.loads((tiny_aloha / "meta" / "psg_recording.json").read_text())
+    assert meta["success_rate"] == 1.0 and meta["seeds"] == [0, 1]
+    # observation.state is gym_aloha's agent_pos; the gripper key repeats its gripper entries
+    np.testing.assert_allclose(item["observation.gripper"].numpy(), item["observation.state"].numpy()[[6, 13]])
+    # actions lead the state: at the next frame the arm is close to the commanded joint targets
+    nxt = ds[len(ds) // 2 + 1]
+    err = (nxt["observation.state"] - item["action"]).numpy()[JOINT_INDICES["aloha_transfer_cube"]]
+    assert np.abs(err).max() < 0.15
+
+
+def test_probe_targets_point_at_dataset_keys():
+    for env, groups in {**PROBE_TARGETS, **PAIR_TARGETS}.items():
+        feats = dataset_features(env, (8, 8), ENV_SPECS[env].cameras[:1])
+        for group, (key, idx) in groups.items():
+            assert key in feats, (env, group, key)
+            if idx is not None:
+                assert max(idx) < feats[key]["shape"][0]
+    for env, idx in JOINT_INDICES.items():
+        assert idx and max(idx) < len(ENV_SPECS[env].state_names)
+
+
+def test_refuses_existing_root_and_lists_valid_names(tiny_aloha, tmp_path):
+    with pytest.raises(FileExistsError):
+        record_dataset("aloha_transfer_cube", 1, tiny_aloha)
+    with pytest.raises(ValueError, match="aloha_insertion"):
+        record_dataset("aloha_nope", 1, tmp_path / "x")
+    with pytest.raises(ValueError, match="left_wrist"):
+        record_dataset("aloha_transfer_cube", 1, tmp_path / "y", cameras=("nope",))
+    with pytest.raises(SystemExit):
+        main(["--env=nope", f"--root={tmp_path / 'z'}"])
+
+
+def test_keep_failed_truncated_fixture(tmp_path):
+    root = record_dataset("aloha_insertion", 1, tmp_path / "ins", image_size=32, episode_length=40,
+                          require_success=False, progress=False)
+    ds = _load(root, "local/aloha_insertion")
+    assert ds.num_episodes == 1 and len(ds) == 40
+    assert json.loads((root / "meta" / "psg_recording.json").read_text())["success_rate"] == 0.0
+
+
+def test_fetch_dataset_via_cli(tmp_path):
+    pytest.importorskip("gymnasium_robotics")
+    root = tmp_path / "fetch"
+    main(["--env=fetch_pick_place", "--num_episodes=2", f"--root={root}", "--image_size=48",
+          "--cameras=front,gripper_camera_rgb"])
+    ds = _load(root, "local/fetch_pick_place")
+    assert ds.num_episodes == 2 and ds.fps == 25
+    _check_shapes(ds, "fetch_pick_place", (48, 48), ("front", "gripper_camera_rgb"))
+
+
+def test_ogbench_task_dataset(tmp_path):
+    pytest.importorskip("ogbench")
+    root = record_dataset("ogbench_cube_task", 1, tmp_path / "og", image_size=48, cameras="front", seed_start=3,
+                          progress=False)
+    ds = _load(root, "local/ogbench_cube_task")
+    assert ds.num_episodes == 1 and ds.fps == 20
+    item = _check_shapes(ds, "ogbench_cube_task", (48, 48), ("front",))
+    assert "task4" in item["task"]
+    yaw = float(item["observation.ee_yaw"])
+    np.testing.assert_allclose(item["observation.ee_yaw_cs"].numpy(), [np.cos(yaw), np.sin(yaw)], atol=1e-5)
