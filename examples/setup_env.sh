@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Create (or reuse) .venv with Python 3.12 and install lerobot_psg with the ALOHA sim and test extras.
+# Usage: source examples/setup_env.sh      (sets PY to the venv's python and puts its bin/ first on PATH)
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="${PSG_VENV:-$ROOT/.venv}"
+EXTRAS="${PSG_EXTRAS:-aloha,robotics,ogbench,test}"
+
+find_python312() {
+  local c
+  for c in python3.12 "$(command -v pyenv >/dev/null 2>&1 && echo "$(pyenv root)"/versions/3.12*/bin/python3.12)" \
+           /usr/bin/python3.12 /usr/local/bin/python3.12; do
+    for p in $c; do
+      if [ -n "$p" ] && "$p" -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1; then
+        echo "$p"; return 0
+      fi
+    done
+  done
+  return 1
+}
+
+if [ ! -x "$VENV/bin/python" ]; then
+  PY312="$(find_python312)" || { echo "error: Python 3.12 not found (lerobot 0.6.1 requires it). Install it, e.g. 'pyenv install 3.12' or 'apt-get install python3.12-venv', then rerun." >&2; exit 1; }
+  echo "[setup] creating $VENV with $PY312"
+  "$PY312" -m venv "$VENV"
+  "$VENV/bin/python" -m pip install -q --upgrade pip
+fi
+STAMP="$VENV/.psg_installed"
+if [ ! -f "$STAMP" ] || [ "$ROOT/pyproject.toml" -nt "$STAMP" ]; then
+  echo "[setup] installing lerobot_psg[$EXTRAS] (first time: a few minutes, torch is large)"
+  "$VENV/bin/python" -m pip install -q -e "$ROOT[$EXTRAS]"
+  touch "$STAMP"
+fi
+export PATH="$VENV/bin:$PATH"
+export PY="$VENV/bin/python"
+# On a small shared CPU machine more OpenMP threads make every step slower, not faster.
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+export HF_HUB_OFFLINE="${HF_HUB_OFFLINE:-1}"
