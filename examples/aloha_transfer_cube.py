@@ -1,0 +1,144 @@
+"""PSG-JEPA on ALOHA transfer cube, end to end, with LeRobot's own CLIs:
+
+1. record scripted demonstrations       lerobot-psg-record --env=aloha_transfer_cube ...
+2. pretrain the grounded encoder        lerobot-train --policy.type=psg_world_model ...
+3. train the policy on that encoder     lerobot-train --policy.type=psg_jepa --policy.encoder_path=<step 2> ...
+4. evaluate it                          lerobot-eval --policy.path=<step 3> --env.type=aloha_fast ...
+
+and print the success rate. Every command is printed before it runs, so each stage can be rerun by hand.
+
+    python examples/aloha_transfer_cube.py                     # small CPU default (2 cores, about 20 min)
+    python examples/aloha_transfer_cube.py --config gpu        # full size, one GPU
+    python examples/aloha_transfer_cube.py --out runs/tc --train_steps 300 --eval_episodes 2   # a quicker look
+
+The presets live in configs/policy/aloha_transfer_cube_{cpu,gpu}.json (CLI flags per stage). Stages whose output
+already exists are skipped, so an interrupted run resumes where it stopped. `--stock_eval` also evaluates the same
+checkpoint on LeRobot's stock `--env.type=aloha` (480x640, shadows: slower, and visually unlike the fast env).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent  # the console scripts of this environment (where the plugin is installed)
+
+
+def load_preset(name_or_path: str) -> dict:
+    path = Path(name_or_path)
+    if not path.is_file():
+        path = REPO / "configs" / "policy" / f"aloha_transfer_cube_{name_or_path}.json"
+    if not path.is_file():
+        raise SystemExit(f"no preset {name_or_path!r}: pass cpu, gpu or a JSON file like configs/policy/"
+                         "aloha_transfer_cube_cpu.json")
+    return json.loads(path.read_text())
+
+
+def override(flags: list[str], name: str, value) -> list[str]:
+    """Replace (or add) `--name=value` in a list of CLI flags."""
+    if value is None:
+        return flags
+    return [f for f in flags if not f.startswith(f"--{name}=")] + [f"--{name}={value}"]
+
+
+def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
+    print(f"\n[{stage}] " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)
+    t0 = time.time()
+    with open(log, "w") as f:
+        res = subprocess.run([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT)
+    timings[stage] = round(time.time() - t0, 1)
+    if res.returncode != 0:
+        tail = log.read_text().splitlines()[-25:]
+        raise SystemExit(f"[{stage}] failed (exit {res.returncode}); last lines of {log}:\n" + "\n".join(tail))
+    print(f"[{stage}] done in {timings[stage]:.0f} s (log: {log})", flush=True)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", default="cpu", help="cpu (default), gpu, or a preset JSON file")
+    p.add_argument("--out", type=Path, default=Path("outputs/psg_aloha_transfer_cube"))
+    p.add_argument("--device", default=None, help="override the preset's device (cpu, cuda, mps)")
+    p.add_argument("--episodes", type=int, default=None, help="demonstrations to record")
+    p.add_argument("--pretrain_steps", type=int, default=None)
+    p.add_argument("--train_steps", type=int, default=None)
+    p.add_argument("--eval_episodes", type=int, default=None)
+    p.add_argument("--encoder_path", default=None,
+                   help="skip pretraining: use this psg_world_model checkpoint (folder or Hub repo id)")
+    p.add_argument("--stock_eval", action="store_true", help="also run lerobot-eval on the stock aloha env")
+    a = p.parse_args()
+
+    preset = load_preset(a.config)
+    device = a.device or preset["device"]
+    out = a.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    # One thread per process: on a small shared CPU, OpenMP oversubscription makes steps many times slower.
+    os.environ.setdefault("OMP_NUM_THREADS", "1" if device == "cpu" else "8")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    timings: dict[str, float] = {}
+    common = [f"--policy.device={device}", "--wandb.enable=false"]
+
+    data = out / "data"
+    rec = preset["record"]
+    if not (data / "meta" / "info.json").is_file():
+        h, w = rec["image_size"]
+        run([BIN / "lerobot-psg-record", f"--env={preset['env']}", f"--num_episodes={a.episodes or rec['num_episodes']}",
+             f"--root={data}", f"--image_size={h}x{w}", f"--cameras={','.join(rec['cameras'])}",
+             f"--num_workers={rec.get('num_workers', 1)}", "--overwrite"], out / "record.log", timings, "record")
+    dataset = [f"--dataset.repo_id=local/{preset['env']}", f"--dataset.root={data}"]
+
+    encoder = a.encoder_path
+    if encoder is None:
+        encoder = out / "world_model"
+        if not (encoder / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file():
+            flags = override(preset["pretrain"], "steps", a.pretrain_steps)
+            run([BIN / "lerobot-train", "--policy.type=psg_world_model", *dataset, *flags, *common,
+                 f"--output_dir={encoder}"], out / "pretrain.log", timings, "pretrain")
+
+    policy_dir = out / "policy"
+    ckpt = policy_dir / "checkpoints" / "last" / "pretrained_model"
+    if not (ckpt / "model.safetensors").is_file():
+        flags = override(preset["train"], "steps", a.train_steps)
+        run([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *dataset, *flags,
+             *common, f"--output_dir={policy_dir}"], out / "train.log", timings, "train")
+
+    results = {}
+    evals = [("eval", preset["eval"])]
+    if a.stock_eval:
+        evals.append(("eval_stock", ["--env.type=aloha", "--env.task=AlohaTransferCube-v0", "--eval.batch_size=1"]))
+    for stage, flags in evals:
+        eval_dir = out / stage
+        if eval_dir.exists():
+            eval_dir.rename(out / f"{stage}.previous.{int(time.time())}")
+        flags = override(flags, "eval.n_episodes", a.eval_episodes or _flag(preset["eval"], "eval.n_episodes"))
+        run([BIN / "lerobot-eval", f"--policy.path={ckpt}", *flags, f"--policy.device={device}",
+             f"--output_dir={eval_dir}"], out / f"{stage}.log", timings, stage)
+        overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+        results[stage] = overall
+
+    summary = {"config": a.config, "device": device, "seconds": timings,
+               "total_seconds": round(sum(timings.values()), 1),
+               **{f"{stage}_success_rate": r["pc_success"] / 100 for stage, r in results.items()},
+               **{f"{stage}_episodes": r["n_episodes"] for stage, r in results.items()}}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print("\n" + json.dumps(summary, indent=2))
+    for stage, r in results.items():
+        env = "aloha_fast" if stage == "eval" else "stock aloha"
+        print(f"Success rate on ALOHA transfer cube ({env}): {r['pc_success']:.1f}% over {r['n_episodes']} episodes")
+
+
+def _flag(flags: list[str], name: str):
+    for f in flags:
+        if f.startswith(f"--{name}="):
+            return f.split("=", 1)[1]
+    return None
+
+
+if __name__ == "__main__":
+    main()
