@@ -15,8 +15,9 @@ TRAIN_ARGS = ["--policy.model_size=tiny", "--policy.frameskip=2", "--policy.sigr
               "--batch_size=4", "--num_workers=0", "--policy.device=cpu", "--wandb.enable=false", "--log_freq=1"]
 
 
-def train(dataset, out, *extra, steps=4):
-    cmd = [cli("lerobot-train"), "--policy.type=psg_world_model", "--dataset.repo_id=local/synthetic_arm",
+def train(dataset, out, *extra, steps=4, command="lerobot-train"):
+    policy_type = ["--policy.type=psg_world_model"] if command == "lerobot-train" else []
+    cmd = [cli(command), *policy_type, "--dataset.repo_id=local/synthetic_arm",
            f"--dataset.root={dataset}", f"--output_dir={out}", f"--steps={steps}", "--save_freq=2", *TRAIN_ARGS,
            *extra]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -72,7 +73,8 @@ def test_resume_continues_at_the_saved_step(psg_run):
 
 
 def test_psg_and_lewm_checkpoints_give_latents_of_the_same_shape(psg_run, synthetic_dataset, tmp_path):
-    res = train(synthetic_dataset, tmp_path / "lewm", "--policy.variant=lewm", steps=2)
+    # The lewm baseline goes through the console alias, which only fills in defaults for lerobot-train.
+    res = train(synthetic_dataset, tmp_path / "lewm", "--policy.variant=lewm", steps=2, command="lerobot-psg-pretrain")
     assert res.returncode == 0, res.stderr[-3000:]
     log = res.stdout + res.stderr
     assert "sigreg:" in log and "static:" not in log and "dynamic:" not in log
@@ -198,3 +200,18 @@ def test_world_model_does_not_act():
     assert PSGWorldModelConfig.__name__.endswith("Config")
     with pytest.raises(NotImplementedError, match="--policy.type=psg_jepa --policy.encoder_path"):
         PSGWorldModelPolicy.select_action(None, {})
+
+
+def test_pretrain_alias_only_adds_missing_defaults():
+    from lerobot_psg.pretrain.cli import default_args
+
+    args = default_args(["--policy.push_to_hub=true", "--dataset.repo_id=x"])
+    assert "--policy.type=psg_world_model" in args and not any(a.startswith("--policy.push_to_hub") for a in args)
+    assert default_args(["--resume=true", "--config_path=a.json"]) == []
+
+
+def test_extra_state_keys_and_joint_subset(synthetic_dataset):
+    policy = make(synthetic_dataset, state_keys=["observation.state", "observation.ee_pos"], joint_indices=[1])
+    cfg = policy.model.cfg
+    assert (cfg.state_dim, cfg.joint_dim) == (4, 1)
+    assert policy.model.dq_scale.shape == (3, 1) and policy.model.state_head.net[-1].out_features == 4

@@ -79,3 +79,12 @@ def test_gradients_reach_encoder_from_every_term():
         terms[name].backward(retain_graph=True)
         grad = model.encoder.vit.patch_embed.proj.weight.grad
         assert grad is not None and grad.abs().sum() > 0, name
+
+
+def test_lewm_preset_has_lewm_parameter_count():
+    # 18,034,478 = ViT-tiny/14 (5,501,376) + projector + predictor + pred_proj + action encoder for 2-D actions,
+    # the strict-load count of a released LeWM checkpoint.
+    cfg = WorldModelConfig(**SIZE_PRESETS["lewm"], action_dim=2, frameskip=5, objective=load_variant("lewm"))
+    model = WorldModel(cfg)
+    assert sum(p.numel() for p in model.encoder.vit.parameters()) == 5_501_376
+    assert sum(p.numel() for p in model.parameters()) == 18_034_478

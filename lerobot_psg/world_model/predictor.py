@@ -2,7 +2,9 @@
 
 One token per frame; token t attends to tokens <= t only, so the prediction of z_{t+1} depends on z_{<=t} and
 a_{<=t}. Actions enter every block through AdaLN-zero: the modulation layer is zero-initialized, so at
-initialization each block is the identity and conditioning is learned from there (DiT).
+initialization each block is the identity and conditioning is learned from there (DiT). As in LeWM, the attention
+and MLP sub-layers carry their own affine LayerNorm after the modulation; with the `lewm` size preset the model
+has exactly LeWM's 18,034,478 parameters (2-D actions).
 """
 
 from __future__ import annotations
@@ -24,13 +26,14 @@ class CausalSelfAttention(nn.Module):
         super().__init__()
         self.heads = heads
         inner = heads * dim_head
+        self.norm = nn.LayerNorm(dim)  # LeWM's sub-layers normalize their (already modulated) input once more
         self.qkv = nn.Linear(dim, 3 * inner, bias=False)
         self.out = nn.Linear(inner, dim)
         self.dropout = dropout
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, t, _ = x.shape
-        q, k, v = self.qkv(x).view(b, t, 3, self.heads, -1).permute(2, 0, 3, 1, 4)
+        q, k, v = self.qkv(self.norm(x)).view(b, t, 3, self.heads, -1).permute(2, 0, 3, 1, 4)
         y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=self.dropout if self.training else 0.0)
         return self.out(y.transpose(1, 2).reshape(b, t, -1))
 
@@ -41,7 +44,7 @@ class AdaLNZeroBlock(nn.Module):
         self.norm1 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
         self.attn = CausalSelfAttention(dim, heads, dim_head, dropout)
         self.norm2 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
-        self.mlp = nn.Sequential(nn.Linear(dim, mlp_dim), nn.GELU(), nn.Dropout(dropout), nn.Linear(mlp_dim, dim))
+        self.mlp = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, mlp_dim), nn.GELU(), nn.Dropout(dropout), nn.Linear(mlp_dim, dim))
         self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(dim, 6 * dim))
         nn.init.zeros_(self.modulation[1].weight)
         nn.init.zeros_(self.modulation[1].bias)

@@ -1,0 +1,131 @@
+"""Every evaluation command runs end to end on tiny data, through the real console scripts."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic_data import make_synthetic_dataset  # noqa: E402
+
+BIN = Path(sys.executable).parent
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "WANDB_MODE": "disabled"}
+REPO = "local/synthetic_arm"
+
+
+def run(script, *args, check=True):
+    proc = subprocess.run([str(BIN / script), *args], env=ENV, capture_output=True, text=True, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{script} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    """A tiny dataset and one psg and one lewm checkpoint of the real pretraining stage."""
+    tmp = tmp_path_factory.mktemp("eval_cli")
+    make_synthetic_dataset(tmp / "ds", num_episodes=6, length=40)
+    for variant in ("psg", "lewm"):
+        run("lerobot-train", "--policy.type=psg_world_model", f"--policy.variant={variant}",
+            "--policy.model_size=tiny", "--policy.frameskip=2", "--policy.sigreg_num_proj=64",
+            f"--dataset.repo_id={REPO}", f"--dataset.root={tmp / 'ds'}", "--steps=2", "--batch_size=4",
+            "--num_workers=0", "--policy.device=cpu", f"--output_dir={tmp / variant}", "--save_freq=2",
+            "--wandb.enable=false")
+    return tmp
+
+
+def dataset_args(tmp):
+    return [f"--dataset.repo_id={REPO}", f"--dataset.root={tmp / 'ds'}"]
+
+
+def test_probe_cli_compares_checkpoints_and_baselines(workdir):
+    import timm
+    from safetensors.torch import save_file
+
+    weights = workdir / "vit_tiny.safetensors"  # a 'local weights file' for the timm baseline
+    save_file(timm.create_model("vit_tiny_patch16_224", pretrained=False, num_classes=0).state_dict(), weights)
+    out = workdir / "probe"
+    proc = run("lerobot-psg-probe",
+               f"--encoders=psg={workdir / 'psg'},lewm={workdir / 'lewm'},random:tiny,pixels:8,"
+               f"vit=timm:vit_tiny_patch16_224@{weights}", "--timm_image_size=32", "--mlp_steps=50",
+               *dataset_args(workdir), f"--output_dir={out}")
+    payload = json.loads((out / "probes.json").read_text())
+    assert set(payload["encoders"]) == {"psg", "lewm", "random:tiny", "pixels:8", "vit"}
+    assert set(payload["results"]["single"]) == {"state", "ee_pos"}
+    assert set(payload["results"]["pair"]) == {"Action", "StateChange"}
+    assert not set(payload["split"]["train_episodes"]) & set(payload["split"]["test_episodes"])
+    cell = payload["results"]["single"]["state"]["psg"]
+    assert {"linear", "mlp"} <= set(cell) and "r2" in cell["linear"]
+    assert " / " in (out / "probes.md").read_text() and "| psg |" in proc.stdout
+    assert (out / "probes.png").stat().st_size > 0
+
+
+def test_probe_cli_custom_targets_and_pair_stride(workdir):
+    out = workdir / "probe_custom"
+    run("lerobot-psg-probe", f"--encoders={workdir / 'psg'}", "--single=Q1=observation.state[0:1]",
+        "--pair=Dq=d:observation.state;Act=action", "--pair_stride=2", "--mlp_steps=20", *dataset_args(workdir),
+        f"--output_dir={out}")
+    payload = json.loads((out / "probes.json").read_text())
+    assert list(payload["results"]["single"]) == ["Q1"] and list(payload["results"]["pair"]) == ["Dq", "Act"]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--single=X=observation.nope"], "observation.ee_pos"),  # unknown key: the error lists what exists
+    (["--probe_set=ogbench_cube"], "observation.ee_yaw"),  # dataset lacks a default target key
+    (["--probe_set=nonsense"], "generic"),
+])
+def test_probe_cli_explains_bad_targets(workdir, args, needle):
+    proc = run("lerobot-psg-probe", f"--encoders=pixels:4", *args, *dataset_args(workdir),
+               f"--output_dir={workdir / 'bad'}", check=False)
+    assert proc.returncode == 2
+    assert needle in proc.stderr and "Traceback" not in proc.stderr.split("error:")[-1]
+
+
+def test_probe_cli_explains_an_encoder_that_cannot_load(workdir):
+    broken = workdir / "broken"
+    broken.mkdir(exist_ok=True)
+    (broken / "config.json").write_text(json.dumps({"type": "act"}))
+    (broken / "model.safetensors").write_bytes(b"")
+    for spec, needle in ((str(broken), "not a psg_world_model"), (str(workdir / "missing"), "could not be built")):
+        proc = run("lerobot-psg-probe", f"--encoders={spec}", *dataset_args(workdir),
+                   f"--output_dir={workdir / 'bad'}", check=False)
+        assert proc.returncode == 2 and needle in proc.stderr
+
+
+def test_rollout_cli(workdir):
+    out = workdir / "rollout"
+    proc = run("lerobot-psg-rollout", f"--encoders=psg={workdir / 'psg'},lewm={workdir / 'lewm'}",
+               "--num_segments=16", "--horizons=1,3,5", *dataset_args(workdir), f"--output_dir={out}")
+    payload = json.loads((out / "rollout.json").read_text())
+    for label in ("psg", "lewm"):
+        r = payload["results"][label]
+        assert set(r["mse"]) == {"1", "3", "5"} and len(r["mse_per_horizon"]) == 5 and r["num_segments"] == 16
+    assert "h=5" in proc.stdout and (out / "rollout.png").is_file()
+
+
+def test_rollout_cli_refuses_encoders_without_a_predictor(workdir):
+    proc = run("lerobot-psg-rollout", "--encoders=pixels:4", *dataset_args(workdir),
+               f"--output_dir={workdir / 'bad'}", check=False)
+    assert proc.returncode == 2 and "predictor" in proc.stderr
+
+
+def test_plan_cli_sweeps_epochs_fractions_and_seeds(workdir):
+    out = workdir / "plan"
+    proc = run("lerobot-psg-plan", f"--encoders=psg={workdir / 'psg'},pixels:8", "--env=planar_arm",
+               "--epochs=1,2", "--data_fractions=0.5,1.0", "--seeds=0,1", "--chunk=2", "--planner.hidden=32",
+               "--num_eval_episodes=4", "--max_steps=6", *dataset_args(workdir), f"--output_dir={out}")
+    payload = json.loads((out / "plan.json").read_text())
+    cell = payload["results"]["encoders"]["psg"]["0.5"]["2"]
+    assert len(cell["success"]) == 2 and 0.0 <= cell["success_mean"] <= 1.0
+    assert len(payload["goal_instances"]) == 4 and "random policy" in proc.stdout
+    assert (out / "plan_vs_epochs.png").is_file() and (out / "plan_vs_data.png").is_file()
+
+
+def test_plan_cli_offline_only(workdir):
+    out = workdir / "plan_offline"
+    proc = run("lerobot-psg-plan", "--encoders=pixels:8", "--env=none", "--epochs=1", "--data_fractions=1.0",
+               "--seeds=0", "--planner.hidden=16", *dataset_args(workdir), f"--output_dir={out}")
+    assert "Held-out action MSE" in proc.stdout and "Success rate" not in proc.stdout

@@ -1,0 +1,69 @@
+"""GC-IDM on frozen latents: it trains on hindsight goals and, closed loop, beats a random policy."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_psg.evaluation.action_chunks import normalize
+from lerobot_psg.evaluation.closed_loop import GCIDMPolicy, RandomPolicy, success_rate
+from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
+from lerobot_psg.evaluation.encoders import build_encoder, embed_all
+from lerobot_psg.evaluation.gcidm import GCIDM, PlannerData, PlannerTraining, make_planner, sample_goals, train_gcidm
+from lerobot_psg.evaluation.goal_envs import planar_arm_episodes
+from lerobot_psg.evaluation.planar_arm_env import record_planar_arm_dataset, render_planar_arm
+from lerobot_psg.evaluation.split import split_episodes
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic_data import render_arm  # noqa: E402
+
+
+def test_planar_arm_env_draws_exactly_what_the_test_datasets_hold():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = rng.uniform(-np.pi, np.pi, size=2)
+        np.testing.assert_array_equal(render_planar_arm(q, 24, 32), render_arm(q, 24, 32))
+
+
+def test_goals_are_later_frames_of_the_same_demonstration():
+    t = np.array([0, 5, 9, 10, 18])
+    last = np.array([9, 9, 9, 19, 19])
+    for seed in range(20):
+        g = sample_goals(t[t < last], last[t < last], np.random.default_rng(seed), None)
+        assert (g > t[t < last]).all() and (g <= last[t < last]).all()
+        g = sample_goals(t[t < last], last[t < last], np.random.default_rng(seed), 2)
+        assert (g - t[t < last] <= 2).all()
+
+
+def test_gcidm_starts_goal_blind_because_adaln_zero_is_zero_initialized():
+    model = GCIDM(8, 4, hidden=32)
+    z = torch.randn(5, 8)
+    torch.testing.assert_close(model(z, torch.randn(5, 8)), model(z, torch.randn(5, 8)))
+
+
+@pytest.fixture(scope="module")
+def goal_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("planar_goals") / "ds"
+    record_planar_arm_dataset(root, num_episodes=20, length=40, hw=(48, 64), seed=0)
+    return root
+
+
+def test_gcidm_beats_a_random_policy_in_closed_loop(goal_dataset):
+    table = load_frame_table(DatasetArgs(repo_id="local/planar_arm_goals", root=str(goal_dataset)))
+    encoder = build_encoder("pixels:24")
+    latents = embed_all([encoder], iterate_images(table, "local/planar_arm_goals"), len(table))[encoder.label]
+    mean, std = table.action_mean_std("action")
+    raw = table.column("action")
+    data = PlannerData(latents, normalize(raw, mean, std), table.episode, chunk=1)
+    train, test = split_episodes(table.episode_ids(), 0.2, seed=0)
+    cfg = PlannerTraining(hidden=256, max_goal_offset=8)
+    snapshots = train_gcidm(data, train, [30], cfg, seed=0)
+    planner = make_planner(data, cfg, snapshots[30])
+    episodes = list(planar_arm_episodes(table, test, 30, goal_offset=8, tolerance=0.1, seed=0,
+                                        min_goal_distance=0.5))
+    ours, runs = success_rate(GCIDMPolicy(encoder, planner, mean, std, chunk=1), episodes, max_steps=20)
+    floor, _ = success_rate(RandomPolicy(mean, std, raw.min(0), raw.max(0), chunk=1, seed=0), episodes, max_steps=20)
+    assert len(runs) == 30
+    assert ours > floor + 0.2, (ours, floor)

@@ -1,0 +1,103 @@
+"""Probes recover what is linearly (or nonlinearly) present and report ~0 where nothing is."""
+
+import numpy as np
+import pytest
+
+from lerobot_psg.evaluation.metrics import pearson_r, r2_score
+from lerobot_psg.evaluation.probe_eval import probe_one
+from lerobot_psg.evaluation.probes import MLPProbe, RidgeProbe
+from lerobot_psg.evaluation.split import split_episodes
+from lerobot_psg.evaluation.targets import Target, pair_positions, pair_target_values, parse_targets
+
+
+def _episodes(n_episodes=20, length=30):
+    return np.repeat(np.arange(n_episodes), length)
+
+
+def test_planted_linear_signal_is_recovered():
+    rng = np.random.default_rng(0)
+    groups = _episodes()
+    z = rng.normal(size=(len(groups), 32))
+    y = z @ rng.normal(size=(32, 3)) + 0.01 * rng.normal(size=(len(groups), 3))
+    train, test = split_episodes(groups, 0.25, seed=0)
+    res = probe_one(z, y, groups, train, test, mlp_steps=800, mlp_hidden=128, seed=0)
+    assert res["linear"]["r"] > 0.99 and res["linear"]["r2"] > 0.98
+    assert res["mlp"]["r"] > 0.9
+
+
+def test_noise_target_gives_r_near_zero():
+    rng = np.random.default_rng(1)
+    groups = _episodes()
+    z = rng.normal(size=(len(groups), 32))
+    y = rng.normal(size=(len(groups), 2))
+    train, test = split_episodes(groups, 0.25, seed=0)
+    res = probe_one(z, y, groups, train, test, mlp_steps=300, mlp_hidden=64, seed=0)
+    assert abs(res["linear"]["r"]) < 0.15
+    assert abs(res["mlp"]["r"]) < 0.15
+    assert res["linear"]["r2"] < 0.05
+
+
+def test_mlp_probe_recovers_a_nonlinear_signal_the_linear_probe_misses():
+    rng = np.random.default_rng(2)
+    z = rng.uniform(-2, 2, size=(1500, 2))
+    y = (z[:, :1] ** 2 + z[:, 1:] ** 2)  # even function: no linear correlation
+    groups = np.repeat(np.arange(30), 50)
+    train, test = split_episodes(groups, 0.2, seed=0)
+    res = probe_one(z, y, groups, train, test, mlp_steps=1500, mlp_hidden=64, seed=0)
+    assert abs(res["linear"]["r"]) < 0.2
+    assert res["mlp"]["r"] > 0.9
+
+
+def test_ridge_cross_validation_prefers_strong_regularization_on_noise():
+    rng = np.random.default_rng(3)
+    groups = _episodes(10, 20)
+    z, y = rng.normal(size=(len(groups), 150)), rng.normal(size=(len(groups), 1))
+    probe = RidgeProbe().fit(z, y, groups)
+    assert probe.alpha_ >= 100.0
+    clean = RidgeProbe().fit(z, z[:, :1] * 2.0, groups)
+    assert clean.alpha_ <= 1.0
+
+
+def test_metrics_on_known_values():
+    t = np.linspace(0, 1, 50)[:, None]
+    assert pearson_r(2 * t + 1, t) == pytest.approx(1.0)
+    assert pearson_r(-t, t) == pytest.approx(-1.0)
+    assert r2_score(t, t) == pytest.approx(1.0)
+    # A constant target dimension is left out of the mean instead of poisoning it with NaN.
+    both = np.concatenate([t, np.ones_like(t)], axis=1)
+    assert pearson_r(both, both) == pytest.approx(1.0)
+    assert np.isnan(pearson_r(t, np.ones_like(t)))
+
+
+def test_mlp_probe_is_reproducible_with_a_seed():
+    rng = np.random.default_rng(4)
+    z, y = rng.normal(size=(200, 8)), rng.normal(size=(200, 1))
+    a = MLPProbe(hidden=16, steps=50, seed=7).fit(z, y).predict(z)
+    b = MLPProbe(hidden=16, steps=50, seed=7).fit(z, y).predict(z)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_target_specs_parse_and_reject_garbage():
+    single = parse_targets("JointPos=observation.state[0:3]; EE=observation.ee_pos ;Grip=observation.state[6,13]")
+    assert single == [Target("JointPos", "observation.state", (0, 1, 2)), Target("EE", "observation.ee_pos"),
+                      Target("Grip", "observation.state", (6, 13))]
+    assert parse_targets("Dq=d:observation.state[0:2]")[0].delta
+    with pytest.raises(ValueError, match="cannot parse"):
+        parse_targets("no equals sign")
+    with pytest.raises(ValueError, match="bad indices"):
+        parse_targets("X=observation.state[a:b]")
+
+
+def test_pair_positions_never_cross_episodes_and_pair_targets_line_up():
+    episode = np.array([0, 0, 0, 1, 1, 2, 2, 2, 2])
+    pos = pair_positions(episode, 2)
+    assert pos.tolist() == [0, 5, 6]
+
+    class Table:
+        def column(self, key):
+            return np.arange(9, dtype=float)[:, None]
+
+    chunk = pair_target_values(Target("A", "action"), Table(), pos, 2)
+    assert chunk.tolist() == [[0, 1], [5, 6], [6, 7]]
+    delta = pair_target_values(Target("D", "action", None, True), Table(), pos, 2)
+    assert delta.ravel().tolist() == [2, 2, 2]
