@@ -10,7 +10,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.optim.optimizers import AdamWConfig
 from safetensors.torch import load_file
 
-from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig, PSGJEPAConfigError
 from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 from lerobot_psg.policy.processor_psg_jepa import make_psg_jepa_pre_post_processors
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
@@ -291,7 +291,7 @@ def test_error_latent_size_does_not_fit(encoder_ckpt):
 
 def test_error_not_a_world_model_checkpoint(tmp_path):
     PSGJEPAPolicy(make_config()).save_pretrained(tmp_path / "policy")
-    with pytest.raises(ValueError, match="'psg_jepa' checkpoint, not a psg_world_model"):
+    with pytest.raises(PSGJEPAConfigError, match="'psg_jepa' checkpoint, not a psg_world_model"):
         make_config(encoder_path=str(tmp_path / "policy"))
 
 
@@ -318,6 +318,24 @@ def test_error_missing_camera_at_eval():
         policy.select_action({CAM: torch.rand(1, 3, H, W)})
 
 
+def test_error_encoder_path_that_cannot_be_opened(tmp_path):
+    with pytest.raises(PSGJEPAConfigError, match=r"cannot open --policy.encoder_path=psg/not-in-cache.*HF cache"):
+        make_config(encoder_path="psg/not-in-cache")
+    with pytest.raises(PSGJEPAConfigError, match="holds no config.json"):
+        make_config(encoder_path=str(tmp_path))
+
+
+@pytest.mark.parametrize("variant", ["lewm", "action_idm"])
+def test_baseline_world_model_checkpoints_load_the_same_way(variant, tmp_path):
+    inputs, outputs = features()
+    cfg = PSGWorldModelConfig(variant=variant, model_size="tiny", frameskip=2, sigreg_num_proj=16,
+                              input_features=inputs, output_features=outputs, device="cpu")
+    PSGWorldModelPolicy(cfg).save_pretrained(tmp_path / "pretrained_model")
+    policy = PSGJEPAPolicy(make_config(encoder_path=str(tmp_path)))
+    assert_encoder_equals_checkpoint(policy, tmp_path / "pretrained_model")
+    assert policy.config.frame_gap == 2
+
+
 def test_error_bad_chunk_settings():
-    with pytest.raises(ValueError, match="n_action_steps"):
+    with pytest.raises(PSGJEPAConfigError, match="n_action_steps"):
         make_config(chunk_size=4, n_action_steps=8)
