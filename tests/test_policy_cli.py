@@ -33,7 +33,7 @@ def aloha_dataset(tmp_path_factory):
 def trained(aloha_dataset, tmp_path_factory):
     """Pretrain a tiny grounded encoder, then train psg_jepa on it for 4 steps (checkpoints at 2 and 4)."""
     runs = tmp_path_factory.mktemp("runs")
-    data = [f"--dataset.repo_id=local/aloha_transfer_cube", f"--dataset.root={aloha_dataset}"]
+    data = ["--dataset.repo_id=local/aloha_transfer_cube", f"--dataset.root={aloha_dataset}"]
     run(cli("lerobot-train"), "--policy.type=psg_world_model", "--policy.model_size=tiny", "--policy.frameskip=2",
         "--policy.sigreg_num_proj=32", *data, f"--output_dir={runs / 'wm'}", "--steps=2", *COMMON)
     res = run(cli("lerobot-train"), "--policy.type=psg_jepa", f"--policy.encoder_path={runs / 'wm'}",
@@ -82,6 +82,9 @@ def test_resume_then_eval_on_aloha_fast_without_the_encoder_checkpoint(trained, 
 
 
 def test_eval_names_the_missing_camera(trained, tmp_path):
+    """An env without the policy's camera fails before the rollout, naming the camera and --rename_map. (With a
+    disjoint camera set LeRobot's own feature check fires first; a camera subset reaches the policy's check,
+    covered in test_policy_unit.test_error_missing_camera_at_eval.)"""
     runs, _ = trained
     res = subprocess.run(
         [cli("lerobot-eval"), f"--policy.path={runs / 'policy/checkpoints/000004/pretrained_model'}",

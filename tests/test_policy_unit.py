@@ -277,7 +277,7 @@ def test_error_encoder_channels_do_not_fit(encoder_ckpt):
 
 def test_error_encoder_camera_not_among_the_policy_cameras(encoder_ckpt):
     wrist = "observation.images.wrist"
-    with pytest.raises(ValueError, match=r"pretrained on camera 'observation.images.top'.*allow_encoder_camera_mismatch"):
+    with pytest.raises(ValueError, match=r"pretrained on camera 'observation.images.top'.*allow_encoder_camera_mism"):
         PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), cameras=(wrist,)))
     policy = PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), cameras=(wrist,),
                                        allow_encoder_camera_mismatch=True))

@@ -78,8 +78,9 @@ class PSGJEPAPolicy(PreTrainedPolicy):
         log_model_loading_keys(missing, unexpected)
         if missing or unexpected:
             # LeRobot only logs these; a policy with a silently re-initialized encoder or head would act randomly.
-            raise ValueError(f"{model_file} does not fit this psg_jepa config: missing {sorted(missing)[:5]}, unexpected "
-                             f"{sorted(unexpected)[:5]}. Was it written by a psg_jepa policy with the same config.json?")
+            raise ValueError(
+                f"{model_file} does not fit this psg_jepa config: missing {sorted(missing)[:5]}, unexpected "
+                f"{sorted(unexpected)[:5]}. Was it written by a psg_jepa policy with the same config.json?")
         return model
 
     # --- LeRobot contract ----------------------------------------------------------------------------------

@@ -16,5 +16,8 @@ from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 def make_psg_jepa_pre_post_processors(
     config: PSGJEPAConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
-) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
     return make_default_pre_post_processors(config, dataset_stats, normalizer_device=config.device)
