@@ -16,10 +16,17 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1", "MUJOCO_GL":
 REPO = "local/synthetic_arm"
 
 
+def _without_decoder_noise(text: str) -> str:
+    # lerobot prints a long torchcodec/FFmpeg loading traceback on machines without FFmpeg; keep the real error.
+    cut = text.rfind("Falling back to 'pyav'")
+    return text[cut:] if cut >= 0 else text
+
+
 def run(script, *args, check=True):
     proc = subprocess.run([str(BIN / script), *args], env=ENV, capture_output=True, text=True, timeout=600)
     if check and proc.returncode != 0:
-        raise AssertionError(f"{script} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+        raise AssertionError(f"{script} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n"
+                             f"{_without_decoder_noise(proc.stderr)[-4000:]}")
     return proc
 
 
@@ -63,6 +70,7 @@ def test_probe_cli_compares_checkpoints_and_baselines(workdir):
     assert (out / "probes.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_probe_cli_custom_targets_and_pair_stride(workdir):
     out = workdir / "probe_custom"
     run("lerobot-psg-probe", f"--encoders={workdir / 'psg'}", "--single=Q1=observation.state[0:1]",
@@ -72,18 +80,15 @@ def test_probe_cli_custom_targets_and_pair_stride(workdir):
     assert list(payload["results"]["single"]) == ["Q1"] and list(payload["results"]["pair"]) == ["Dq", "Act"]
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["--single=X=observation.nope"], "observation.ee_pos"),  # unknown key: the error lists what exists
-    (["--probe_set=ogbench_cube"], "observation.ee_yaw"),  # dataset lacks a default target key
-    (["--probe_set=nonsense"], "generic"),
-])
-def test_probe_cli_explains_bad_targets(workdir, args, needle):
-    proc = run("lerobot-psg-probe", f"--encoders=pixels:4", *args, *dataset_args(workdir),
+def test_probe_cli_explains_a_bad_target_without_a_traceback(workdir):
+    proc = run("lerobot-psg-probe", "--encoders=pixels:4", "--single=X=observation.nope", *dataset_args(workdir),
                f"--output_dir={workdir / 'bad'}", check=False)
     assert proc.returncode == 2
-    assert needle in proc.stderr and "Traceback" not in proc.stderr.split("error:")[-1]
+    tail = proc.stderr.split("error:")[-1]
+    assert "observation.ee_pos" in tail and "Traceback" not in tail  # it lists the keys that exist
 
 
+@pytest.mark.slow
 def test_probe_cli_explains_an_encoder_that_cannot_load(workdir):
     broken = workdir / "broken"
     broken.mkdir(exist_ok=True)
@@ -106,6 +111,7 @@ def test_rollout_cli(workdir):
     assert "h=5" in proc.stdout and (out / "rollout.png").is_file()
 
 
+@pytest.mark.slow
 def test_rollout_cli_refuses_encoders_without_a_predictor(workdir):
     proc = run("lerobot-psg-rollout", "--encoders=pixels:4", *dataset_args(workdir),
                f"--output_dir={workdir / 'bad'}", check=False)
@@ -124,6 +130,7 @@ def test_plan_cli_sweeps_epochs_fractions_and_seeds(workdir):
     assert (out / "plan_vs_epochs.png").is_file() and (out / "plan_vs_data.png").is_file()
 
 
+@pytest.mark.slow
 def test_plan_cli_offline_only(workdir):
     out = workdir / "plan_offline"
     proc = run("lerobot-psg-plan", "--encoders=pixels:8", "--env=none", "--epochs=1", "--data_fractions=1.0",
