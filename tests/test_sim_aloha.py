@@ -41,7 +41,7 @@ def test_physics_parity_fast_vs_stock():
     import gym_aloha  # noqa: F401
 
     actions, _, _ = S.ee_pass("transfer_cube", 3, 300)
-    actions = actions[:25]  # the stock env costs ~0.3-0.5 s/step; the slow test below compares a full episode
+    actions = actions[:15]  # the stock env costs ~0.3-0.5 s/step; the slow test below compares a full episode
     stock = gym.make("gym_aloha/AlohaTransferCube-v0", obs_type="pixels_agent_pos")
     fast = A.FastAlohaEnv("transfer_cube", cameras=("top",), image_size=64)
     o_s, _ = stock.reset(seed=3)
