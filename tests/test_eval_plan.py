@@ -67,3 +67,17 @@ def test_gcidm_beats_a_random_policy_in_closed_loop(goal_dataset):
     floor, _ = success_rate(RandomPolicy(mean, std, raw.min(0), raw.max(0), chunk=1, seed=0), episodes, max_steps=20)
     assert len(runs) == 30
     assert ours > floor + 0.2, (ours, floor)
+
+
+def test_a_simulator_blow_up_is_a_failed_episode_not_a_crash():
+    from lerobot_psg.evaluation.closed_loop import EpisodeAborted, run_episode
+    from lerobot_psg.evaluation.goal_envs import GoalEpisode
+
+    image = np.zeros((4, 4, 3), np.uint8)
+
+    def step(action):
+        raise EpisodeAborted("physics diverged")
+
+    policy = RandomPolicy(np.zeros(2), np.ones(2), -np.ones(2), np.ones(2), chunk=3)
+    run = run_episode(policy, GoalEpisode("boom", lambda: (image, image), step), max_steps=10)
+    assert run["success"] is False and "physics" in run["aborted"]

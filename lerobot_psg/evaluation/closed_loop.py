@@ -58,6 +58,10 @@ class RandomPolicy:
         return np.clip(a, self.low, self.high)
 
 
+class EpisodeAborted(RuntimeError):
+    """The simulator gave up (e.g. MuJoCo's 'physics state is invalid' under wild actions): a failed episode."""
+
+
 def run_episode(policy, episode, max_steps: int, execute: int | None = None) -> dict:
     """One goal-reaching episode; success as soon as the env reports it. `execute`: actions of each chunk run
     before re-planning (None: the whole chunk)."""
@@ -67,7 +71,10 @@ def run_episode(policy, episode, max_steps: int, execute: int | None = None) -> 
     while steps < max_steps:
         actions = policy(image)
         for a in actions[: execute or len(actions)]:
-            image, success = episode.step(a)
+            try:
+                image, success = episode.step(a)
+            except EpisodeAborted as e:
+                return {"episode": episode.name, "success": False, "steps": steps, "aborted": str(e)}
             steps += 1
             if success:
                 return {"episode": episode.name, "success": True, "steps": steps}

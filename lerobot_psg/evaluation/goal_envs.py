@@ -17,6 +17,7 @@ from typing import Iterator
 
 import numpy as np
 
+from lerobot_psg.evaluation.closed_loop import EpisodeAborted
 from lerobot_psg.evaluation.planar_arm_env import PlanarArmGoalEnv
 
 ENV_CHOICES = ("planar_arm", "aloha_transfer_cube", "aloha_insertion", "ogbench_cube", "none")
@@ -68,6 +69,16 @@ def planar_arm_episodes(table, test_ids, num_episodes: int, goal_offset: int | N
                           lambda t=t, g=g: env.reset(q[t], q[g]), env.step)
 
 
+def _guarded_step(env, action):
+    """env.step, with a simulator blow-up turned into a failed episode instead of a crashed evaluation."""
+    from dm_control.rl.control import PhysicsError
+
+    try:
+        return env.step(action)
+    except PhysicsError as e:
+        raise EpisodeAborted(f"physics diverged: {e}") from e
+
+
 def _camera_name(camera_key: str) -> str:
     return camera_key.removeprefix("observation.images.")
 
@@ -90,7 +101,7 @@ def aloha_episodes(task: str, camera_key: str, image_hw, num_episodes: int, seed
             return obs["pixels"][cam], goal
 
         def step(action):
-            obs, reward, terminated, truncated, info = env.step(action)
+            obs, reward, terminated, truncated, info = _guarded_step(env, action)
             return obs["pixels"][cam], bool(info.get("is_success", reward == 4))
 
         yield GoalEpisode(f"seed{seed}", reset, step)
@@ -116,7 +127,7 @@ def ogbench_episodes(camera_key: str, image_hw, num_episodes: int, seed_start: i
             return obs["pixels"][cam], obs["pixels"]["goal"]
 
         def step(action, env=env):
-            obs, reward, terminated, truncated, info = env.step(action)
+            obs, reward, terminated, truncated, info = _guarded_step(env, action)
             return obs["pixels"][cam], bool(info.get("is_success", info.get("success", False)))
 
         yield GoalEpisode(f"task{task_id}_seed{seed}", reset, step)
