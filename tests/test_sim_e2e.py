@@ -44,3 +44,25 @@ def test_act_train_then_eval_on_aloha_fast(tmp_path):
     assert info["overall"]["n_episodes"] == 1
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0
     assert list((eval_out / "videos").rglob("*.mp4")), "lerobot-eval rendered no video through env.render()"
+
+
+@pytest.mark.slow
+def test_act_train_then_eval_on_ogbench_cube(tmp_path):
+    pytest.importorskip("ogbench")
+    from lerobot_psg.sim.record import record_dataset
+
+    root = record_dataset("ogbench_cube_task", 2, tmp_path / "og", image_size=48, progress=False)
+    out = tmp_path / "act"
+    _run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/ogbench_cube_task",
+          f"--dataset.root={root}", "--policy.dim_model=64", "--policy.n_encoder_layers=1",
+          "--policy.n_decoder_layers=1", "--policy.chunk_size=10", "--policy.n_action_steps=10",
+          "--policy.pretrained_backbone_weights=null", "--policy.push_to_hub=false", "--policy.device=cpu",
+          "--num_workers=0", "--steps=5", "--batch_size=2", "--wandb.enable=false", f"--output_dir={out}"])
+    eval_out = tmp_path / "eval"
+    _run([BIN / "lerobot-eval", f"--policy.path={out / 'checkpoints' / 'last' / 'pretrained_model'}",
+          "--policy.device=cpu", "--env.type=ogbench_cube", "--env.task_ids=1,3", "--env.goal_image=false",
+          "--env.image_size=48", "--env.episode_length=20", "--eval.n_episodes=1", "--eval.batch_size=1",
+          f"--output_dir={eval_out}"])
+    info = json.loads((eval_out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2
+    assert sorted(t["task_id"] for t in info["per_task"]) == [0, 2]

@@ -1,8 +1,7 @@
 """A single-arm source: gymnasium-robotics ``FetchPickAndPlace-v4`` (mujoco 3.x) with a scripted expert.
 
 The env's observation has no joint angles; they are read from the simulator (``data.qpos`` of the 7 arm joints and
-the two finger slides). Camera ``front`` is the env's own render camera; the model's named cameras are rendered with
-a separate ``mujoco.Renderer``.
+the two finger slides). Camera ``front`` is the env's own default view; the model's named cameras are also available.
 """
 
 from __future__ import annotations
@@ -33,7 +32,7 @@ class FetchRecorderEnv:
 
         gym.register_envs(gymnasium_robotics)
         h, w = image_hw
-        self.env = gym.make(GYM_ID, render_mode="rgb_array", width=w, height=h, max_episode_steps=max_episode_steps)
+        self.env = gym.make(GYM_ID, max_episode_steps=max_episode_steps)
         self.u = self.env.unwrapped
         self.model, self.data = self.u.model, self.u.data
         if cheap_shading:  # before the first render
@@ -47,11 +46,23 @@ class FetchRecorderEnv:
         self.vadr = [m.joint(j).dofadr[0] for j in ARM_JOINTS + FINGER_JOINTS]
 
     def render(self, camera: str) -> np.ndarray:
-        if camera == "front":
-            return self.env.render()
+        """Render with our own ``mujoco.Renderer`` (the env's renderer double-frees its EGL context at exit).
+        ``front`` reproduces the env's default free camera; the goal site is placed as ``env.render()`` does."""
+        mj = self._mujoco
         if self._renderer is None:
-            self._renderer = self._mujoco.Renderer(self.model, height=self.hw[0], width=self.hw[1])
-        self._renderer.update_scene(self.data, camera=camera)
+            self._renderer = mj.Renderer(self.model, height=self.hw[0], width=self.hw[1])
+            atexit.register(_close_all)  # after the EGL display's own exit hook, so that it runs before it
+            from gymnasium_robotics.envs.fetch.fetch_env import DEFAULT_CAMERA_CONFIG
+
+            cam = mj.MjvCamera()
+            mj.mjv_defaultFreeCamera(self.model, cam)
+            cam.distance = DEFAULT_CAMERA_CONFIG["distance"]
+            cam.azimuth = DEFAULT_CAMERA_CONFIG["azimuth"]
+            cam.elevation = DEFAULT_CAMERA_CONFIG["elevation"]
+            cam.lookat[:] = DEFAULT_CAMERA_CONFIG["lookat"]
+            self._front = cam
+        self.u._render_callback()
+        self._renderer.update_scene(self.data, camera=self._front if camera == "front" else camera)
         return self._renderer.render()
 
     def proprio(self, obs) -> dict[str, np.ndarray]:
@@ -109,7 +120,7 @@ def _close_all():  # close GL contexts before interpreter teardown (avoids noisy
         try:
             if rec._renderer is not None:
                 rec._renderer.close()
-            rec.env.close()
+                rec._renderer = None
         except Exception:
             pass
     _CACHE.clear()
@@ -120,7 +131,6 @@ def record_episode(seed: int, cameras=("front",), image_hw=(64, 64), cheap_shadi
     key = (tuple(image_hw), cheap_shading, episode_length)
     if key not in _CACHE:
         _CACHE[key] = FetchRecorderEnv(image_hw, cheap_shading, episode_length)
-        atexit.register(_close_all)
     rec = _CACHE[key]
     obs, info = rec.env.reset(seed=seed)
     expert = FetchPickPlaceExpert()
