@@ -83,7 +83,7 @@ def record_dataset(
     num_episodes: int,
     root: Path,
     image_size: int | tuple = 96,
-    cameras: Sequence[str] | str = ("top",),
+    cameras: Sequence[str] | str | None = None,
     seed_start: int = 0,
     num_workers: int = 1,
     overwrite: bool = False,
@@ -104,6 +104,8 @@ def record_dataset(
     if env not in ENV_SPECS:
         raise ValueError(f"unknown env {env!r}; valid envs: {', '.join(ENV_NAMES)}")
     spec = ENV_SPECS[env]
+    if cameras is None:  # the env's default camera: "top" for ALOHA, "front" for OGBench and Fetch
+        cameras = spec.cameras[:1]
     if isinstance(cameras, str):
         cameras = [c for c in cameras.split(",") if c]
     cameras = tuple(cameras)
