@@ -99,3 +99,22 @@ def test_ogbench_task_dataset(tmp_path):
     assert "task4" in item["task"]
     yaw = float(item["observation.ee_yaw"])
     np.testing.assert_allclose(item["observation.ee_yaw_cs"].numpy(), [np.cos(yaw), np.sin(yaw)], atol=1e-5)
+
+
+def test_crashed_episode_is_never_written(tmp_path, monkeypatch):
+    pytest.importorskip("gymnasium_robotics")
+    from lerobot_psg.sim import record as R
+
+    real = R.generate_episode
+
+    def flaky(env, seed, *args, **kwargs):
+        if seed == 1:
+            raise RuntimeError("simulated crash")
+        return real(env, seed, *args, **kwargs)
+
+    monkeypatch.setattr(R, "generate_episode", flaky)
+    root = R.record_dataset("fetch_pick_place", 2, tmp_path / "f", image_size=32, progress=False)
+    meta = json.loads((root / "meta" / "psg_recording.json").read_text())
+    assert meta["seeds"] == [0, 2] and meta["failed_seeds"] == [1] and "simulated crash" in meta["errors"]["1"]
+    ds = _load(root, "local/fetch_pick_place")
+    assert ds.num_episodes == 2 and len(ds) == 100
