@@ -82,7 +82,9 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
         b = images.shape[0]
         c = cfg.num_frames - 1
         actions = batch["action"].reshape(b, c, cfg.frameskip * batch["action"].shape[-1])
-        state = torch.cat([batch[k] for k in cfg.state_keys], dim=-1)
+        # LeRobot returns 1-element features (e.g. a gripper opening) without their feature axis: restore it.
+        state = torch.cat([batch[k] if batch[k].ndim == 3 else batch[k].unsqueeze(-1) for k in cfg.state_keys],
+                          dim=-1)
         q = batch[cfg.state_keys[0]]
         joints = q[..., cfg.joint_indices] if cfg.joint_indices is not None else q
         valid = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
