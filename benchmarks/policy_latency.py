@@ -11,6 +11,15 @@ does not depend on them). Per policy it reports
     OMP_NUM_THREADS=1 python benchmarks/policy_latency.py [--threads 1] [--steps 400] [--json out.json]
 
 The machine is shared, so the run records the load average before and after; compare numbers within one run only.
+
+Measured 2026-12-14, 2-core Intel Xeon VM shared with other jobs, 1 thread, torch 2.11, 480x640 input
+(ms; select_action p50/p95 over 400 calls | predict_action_chunk p50/p95 | params):
+  load avg 2.7 (about one core busy elsewhere):
+    psg_jepa cpu preset, chunk 25    0.45 / 0.72  |    8.5 / 10.1  |  6.1 M
+    psg_jepa cpu preset, chunk 8     0.46 / 9.8   |    8.5 / 9.3   |  5.9 M
+    psg_jepa lewm preset, chunk 25   1.2  / 2.4   |   74   / 85    | 11.6 M
+    ACT (LeRobot default, chunk 100) 0.58 / 0.78  |  595   / 1323  | 51.6 M
+  load avg 6-7 (heavily contended): psg_jepa cpu/25 0.87 / 13.0 | 45 / 71;  ACT 1.1 / 13.1 | 1057 / 2151.
 """
 
 from __future__ import annotations
