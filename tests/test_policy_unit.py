@@ -10,7 +10,8 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.optim.optimizers import AdamWConfig
 from safetensors.torch import load_file
 
-from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig, PSGJEPAConfigError
+from lerobot_psg.errors import PSGConfigError
+from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 from lerobot_psg.policy.processor_psg_jepa import make_psg_jepa_pre_post_processors
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
@@ -291,7 +292,7 @@ def test_error_latent_size_does_not_fit(encoder_ckpt):
 
 def test_error_not_a_world_model_checkpoint(tmp_path):
     PSGJEPAPolicy(make_config()).save_pretrained(tmp_path / "policy")
-    with pytest.raises(PSGJEPAConfigError, match="'psg_jepa' checkpoint, not a psg_world_model"):
+    with pytest.raises(PSGConfigError, match="'psg_jepa' checkpoint, not a psg_world_model"):
         make_config(encoder_path=str(tmp_path / "policy"))
 
 
@@ -319,9 +320,9 @@ def test_error_missing_camera_at_eval():
 
 
 def test_error_encoder_path_that_cannot_be_opened(tmp_path):
-    with pytest.raises(PSGJEPAConfigError, match=r"cannot open --policy.encoder_path=psg/not-in-cache.*HF cache"):
+    with pytest.raises(PSGConfigError, match=r"cannot open --policy.encoder_path=psg/not-in-cache.*HF cache"):
         make_config(encoder_path="psg/not-in-cache")
-    with pytest.raises(PSGJEPAConfigError, match="holds no config.json"):
+    with pytest.raises(PSGConfigError, match="holds no config.json"):
         make_config(encoder_path=str(tmp_path))
 
 
@@ -337,5 +338,5 @@ def test_baseline_world_model_checkpoints_load_the_same_way(variant, tmp_path):
 
 
 def test_error_bad_chunk_settings():
-    with pytest.raises(PSGJEPAConfigError, match="n_action_steps"):
+    with pytest.raises(PSGConfigError, match="n_action_steps"):
         make_config(chunk_size=4, n_action_steps=8)

@@ -169,10 +169,21 @@ def test_episodes_shorter_than_a_window(synthetic_dataset):
 def test_unknown_variant_and_size():
     from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
 
-    with pytest.raises(ValueError, match="Unknown variant 'psj'. Choose one of: action_idm, adjacent"):
+    from lerobot_psg.errors import PSGConfigError
+
+    with pytest.raises(PSGConfigError, match="Unknown variant 'psj'. Choose one of: action_idm, adjacent"):
         PSGWorldModelConfig(variant="psj", device="cpu")
-    with pytest.raises(ValueError, match="Unknown model_size"):
+    with pytest.raises(PSGConfigError, match="Unknown model_size"):
         PSGWorldModelConfig(model_size="huge", device="cpu")
+    with pytest.raises(PSGConfigError, match="num_frames must be >= 2"):
+        PSGWorldModelConfig(num_frames=1, device="cpu")
+
+
+def test_config_errors_reach_the_cli_user(synthetic_dataset, tmp_path):
+    # draccus hides ValueErrors raised while a config is built; ours must still be readable on the command line.
+    res = train(synthetic_dataset, tmp_path / "bad", "--policy.variant=psj", steps=1)
+    assert res.returncode != 0
+    assert "Unknown variant 'psj'. Choose one of" in res.stdout + res.stderr
 
 
 def test_non_finite_loss_stops_and_names_the_term(synthetic_dataset):

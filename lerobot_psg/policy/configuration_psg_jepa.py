@@ -14,6 +14,7 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
+from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.world_model.config import IMAGENET_MEAN, IMAGENET_STD, SIZE_PRESETS
 
 # The encoder's geometry. With `encoder_path` these are read from the checkpoint (and saved in this policy's
@@ -22,11 +23,6 @@ from lerobot_psg.world_model.config import IMAGENET_MEAN, IMAGENET_STD, SIZE_PRE
 ENCODER_GEOMETRY_FIELDS = ("image_size", "patch_size", "embed_dim", "encoder_depth", "encoder_heads",
                            "projector_hidden")
 DEFAULT_FRAME_GAP = 5  # the world model's default frameskip, used when there is no checkpoint to read it from
-
-
-class PSGJEPAConfigError(Exception):
-    """A psg_jepa setting that cannot work. Deliberately not a ValueError: draccus (LeRobot's CLI parser) replaces
-    a ValueError raised while building a config by a generic "Couldn't instantiate class", hiding the message."""
 
 
 @PreTrainedConfig.register_subclass("psg_jepa")
@@ -111,7 +107,7 @@ class PSGJEPAConfig(PreTrainedConfig):
         super().__post_init__()
         if self.encoder_path is None:
             if self.model_size not in SIZE_PRESETS:
-                raise PSGJEPAConfigError(
+                raise PSGConfigError(
                     f"Unknown model_size {self.model_size!r}. Choose one of: {', '.join(SIZE_PRESETS)}")
             for name in ENCODER_GEOMETRY_FIELDS:
                 if getattr(self, name) is None:
@@ -124,15 +120,15 @@ class PSGJEPAConfig(PreTrainedConfig):
             # Needed before the policy exists: lerobot-train builds the dataset (and its delta timestamps) first.
             self.frame_gap = self._encoder_frameskip() if self.encoder_path else DEFAULT_FRAME_GAP
         if self.frame_gap < 1:
-            raise PSGJEPAConfigError(f"frame_gap must be >= 1, got {self.frame_gap}")
+            raise PSGConfigError(f"frame_gap must be >= 1, got {self.frame_gap}")
         if self.chunk_size < 1:
-            raise PSGJEPAConfigError(f"chunk_size must be >= 1, got {self.chunk_size}")
+            raise PSGConfigError(f"chunk_size must be >= 1, got {self.chunk_size}")
         if not 1 <= self.n_action_steps <= self.chunk_size:
-            raise PSGJEPAConfigError(
+            raise PSGConfigError(
                 f"n_action_steps ({self.n_action_steps}) must be between 1 and chunk_size ({self.chunk_size}): the "
                 "policy executes at most one predicted chunk per query.")
         if self.n_obs_steps != 1:
-            raise PSGJEPAConfigError("psg_jepa sets its observation window with frame_gap; leave n_obs_steps at 1")
+            raise PSGConfigError("psg_jepa sets its observation window with frame_gap; leave n_obs_steps at 1")
 
     def _encoder_frameskip(self) -> int:
         from lerobot_psg.pretrain.loading import load_config  # lazy: keeps CLI start-up light
@@ -140,9 +136,9 @@ class PSGJEPAConfig(PreTrainedConfig):
         try:
             wm_config, _ = load_config(self.encoder_path, self.encoder_revision)
         except ValueError as e:  # a checkpoint of another type: the message says what to pass instead
-            raise PSGJEPAConfigError(f"--policy.encoder_path={self.encoder_path}: {e}") from e
+            raise PSGConfigError(f"--policy.encoder_path={self.encoder_path}: {e}") from e
         except Exception as e:  # missing folder, uncached or unknown Hub repo, no network
-            raise PSGJEPAConfigError(
+            raise PSGConfigError(
                 f"cannot open --policy.encoder_path={self.encoder_path}: {type(e).__name__}: {e}. Pass the "
                 "pretrained_model folder (or output dir) written by `lerobot-train --policy.type=psg_world_model`, "
                 "or a Hub repo id of one (with HF_HUB_OFFLINE=1 it must already be in the HF cache).") from e

@@ -9,6 +9,7 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.world_model.config import SIZE_PRESETS, WorldModelConfig, load_variant, variant_names
 
 GEOMETRY_FIELDS = tuple(SIZE_PRESETS["lewm"])
@@ -74,20 +75,23 @@ class PSGWorldModelConfig(PreTrainedConfig):
     def __post_init__(self):
         super().__post_init__()
         if self.variant not in variant_names():
-            raise ValueError(f"Unknown variant {self.variant!r}. Choose one of: {', '.join(variant_names())}")
+            raise PSGConfigError(f"Unknown variant {self.variant!r}. Choose one of: {', '.join(variant_names())}")
         if self.model_size not in SIZE_PRESETS:
-            raise ValueError(f"Unknown model_size {self.model_size!r}. Choose one of: {', '.join(SIZE_PRESETS)}")
+            raise PSGConfigError(f"Unknown model_size {self.model_size!r}. Choose one of: {', '.join(SIZE_PRESETS)}")
         for name, value in SIZE_PRESETS[self.model_size].items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
         if self.num_frames < 2:
-            raise ValueError(f"num_frames must be >= 2 (context + one target), got {self.num_frames}")
+            raise PSGConfigError(f"num_frames must be >= 2 (context + one target), got {self.num_frames}")
         if self.frameskip < 1:
-            raise ValueError(f"frameskip must be >= 1, got {self.frameskip}")
+            raise PSGConfigError(f"frameskip must be >= 1, got {self.frameskip}")
         if self.normalization_mapping.get("STATE") != NormalizationMode.MEAN_STD:
-            raise ValueError("psg_world_model needs STATE normalized with MEAN_STD (Delta q statistics are kept in "
+            raise PSGConfigError("psg_world_model needs STATE normalized with MEAN_STD (Delta q statistics are kept in "
                              "those units); remove the override of normalization_mapping['STATE']")
-        self.objective()  # validates the variant against num_frames
+        try:
+            self.objective()  # validates the variant's horizons against num_frames
+        except ValueError as e:
+            raise PSGConfigError(str(e)) from e
 
     # --- what LeRobot asks of a policy config -------------------------------------------------------------
     @property
