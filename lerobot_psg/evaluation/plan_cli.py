@@ -157,7 +157,7 @@ def render_markdown(results, env, epochs, fractions, seeds, n_goals, cfg) -> str
                                        for e in epochs])
             if metric == "success" and rnd:
                 rows.append(["random policy"] + [f"{100 * rnd['mean']:.1f}±{100 * rnd['std']:.1f}"] * len(epochs))
-            parts.append(f"**{title}, {frac:g} of the training episodes** (mean ± std over seeds)\n\n"
+            parts.append(f"**{title}, {100 * frac:g}% of the training episodes** (mean ± std over seeds)\n\n"
                          + markdown_table(["Epochs", *map(str, epochs)], rows))
     return "\n\n".join(parts) + "\n"
 
@@ -168,7 +168,7 @@ def write_plots(results, epochs, fractions, out: Path, metric: str) -> None:
     series = {lab: (epochs, [per[str(full)][str(e)][f"{metric}_mean"] for e in epochs],
                     [per[str(full)][str(e)][f"{metric}_std"] for e in epochs])
               for lab, per in results["encoders"].items()}
-    line_plot(series, "planner epochs", ylabel, out / "plan_vs_epochs.png", f"{full:g} of the data")
+    line_plot(series, "planner epochs", ylabel, out / "plan_vs_epochs.png", f"{100 * full:g}% of the demonstrations")
     fr = sorted(fractions)
     last = str(max(epochs))
     series = {lab: (fr, [per[str(f)][last][f"{metric}_mean"] for f in fr], [per[str(f)][last][f"{metric}_std"] for f in fr])
