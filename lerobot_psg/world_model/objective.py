@@ -42,17 +42,24 @@ def dynamic_loss(transition_head: PairHead, latents: torch.Tensor, joints: torch
     """Mean over valid starts within each horizon k, then mean over horizons: every horizon weighs the same, so the
     T-1 adjacent pairs do not outvote the single endpoint pair. Delta q is standardized per horizon and joint by
     its own spread over the dataset (dq_mean/dq_scale[k-1]); in state-std units a few-step change is so small
-    that the term would vanish."""
-    per_horizon = []
-    for k in horizons:
-        dq = joints[:, k:] - joints[:, :-k]  # (B, T-k, Q): all starts i = 0..T-k-1
-        target = (dq - dq_mean[k - 1]) / dq_scale[k - 1]
-        pred = transition_head(latents[:, :-k], latents[:, k:])
-        pair_valid = None if valid is None else valid[:, :-k] & valid[:, k:]
-        per_start = [masked_mse(pred[:, i], target[:, i], None if pair_valid is None else pair_valid[:, i])
-                     for i in range(dq.shape[1])]
-        per_horizon.append(torch.stack(per_start).mean())
-    return torch.stack(per_horizon).mean()
+    that the term would vanish.
+
+    All pairs of all horizons go through the head in one call (on a CPU, per-horizon calls cost more than the
+    arithmetic)."""
+    t = latents.shape[1]
+    device = latents.device
+    starts = torch.cat([torch.arange(t - k, device=device) for k in horizons])  # every valid start i of every k
+    ks = torch.cat([torch.full((t - k,), k, device=device) for k in horizons])
+    ends = starts + ks
+    pred = transition_head(latents[:, starts], latents[:, ends])  # (B, P, Q)
+    target = (joints[:, ends] - joints[:, starts] - dq_mean[ks - 1]) / dq_scale[ks - 1]
+    sq = ((pred - target) ** 2).mean(dim=-1)  # (B, P)
+    w = torch.ones_like(sq) if valid is None else (valid[:, starts] & valid[:, ends]).to(sq.dtype)
+    per_pair = (sq * w).sum(dim=0) / w.sum(dim=0).clamp_min(1.0)  # mean over the batch, per (i, k)
+    # (horizon x pair) averaging matrix: row h averages the pairs of horizon h.
+    member = (ks.unsqueeze(0) == torch.tensor(horizons, device=device).unsqueeze(1)).to(sq.dtype)
+    per_horizon = (member @ per_pair) / member.sum(dim=1)
+    return per_horizon.mean()
 
 
 def idm_loss(idm_head: PairHead, latents: torch.Tensor, actions: torch.Tensor,
