@@ -81,3 +81,23 @@ def test_a_simulator_blow_up_is_a_failed_episode_not_a_crash():
     policy = RandomPolicy(np.zeros(2), np.ones(2), -np.ones(2), np.ones(2), chunk=3)
     run = run_episode(policy, GoalEpisode("boom", lambda: (image, image), step), max_steps=10)
     assert run["success"] is False and "physics" in run["aborted"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env", ["ogbench_cube", "aloha_transfer_cube"])
+def test_sim_goal_instances_run_closed_loop(env, monkeypatch):
+    """The MuJoCo adapters: a goal image of the camera's size, raw actions in, a success flag out."""
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    from lerobot_psg.evaluation.closed_loop import run_episode
+    from lerobot_psg.evaluation.goal_envs import aloha_episodes, ogbench_episodes
+
+    if env == "ogbench_cube":
+        episodes, dim = list(ogbench_episodes("observation.images.front", (64, 64), 2, 1000)), 5
+    else:
+        episodes, dim = list(aloha_episodes("transfer_cube", "observation.images.top", (48, 64), 1, 1000)), 14
+    image, goal = episodes[0].reset()
+    assert image.shape == goal.shape and image.dtype == np.uint8 and image.shape[-1] == 3
+    policy = RandomPolicy(np.zeros(dim), 0.1 * np.ones(dim), -np.ones(dim), np.ones(dim), chunk=5)
+    for ep in episodes:
+        run = run_episode(policy, ep, max_steps=10)
+        assert run["steps"] <= 10 and isinstance(run["success"], bool)
