@@ -164,16 +164,20 @@ def render_markdown(results, env, epochs, fractions, seeds, n_goals, cfg) -> str
 
 def write_plots(results, epochs, fractions, out: Path, metric: str) -> None:
     ylabel = "success rate" if metric == "success" else "held-out action MSE"
+    rnd = results.get("random_policy") or {}
+    floor = ("random policy", rnd["mean"]) if metric == "success" and rnd else None
     full = max(fractions)
     series = {lab: (epochs, [per[str(full)][str(e)][f"{metric}_mean"] for e in epochs],
                     [per[str(full)][str(e)][f"{metric}_std"] for e in epochs])
               for lab, per in results["encoders"].items()}
-    line_plot(series, "planner epochs", ylabel, out / "plan_vs_epochs.png", f"{100 * full:g}% of the demonstrations")
+    line_plot(series, "planner epochs", ylabel, out / "plan_vs_epochs.png", f"{100 * full:g}% of the demonstrations",
+              floor=floor)
     fr = sorted(fractions)
     last = str(max(epochs))
     series = {lab: (fr, [per[str(f)][last][f"{metric}_mean"] for f in fr], [per[str(f)][last][f"{metric}_std"] for f in fr])
               for lab, per in results["encoders"].items()}
-    line_plot(series, "fraction of demonstrations", ylabel, out / "plan_vs_data.png", f"{last} planner epochs")
+    line_plot(series, "fraction of demonstrations", ylabel, out / "plan_vs_data.png", f"{last} planner epochs",
+              floor=floor)
 
 
 def main() -> None:

@@ -74,8 +74,8 @@ def probe_bar_chart(results: dict, path: Path) -> None:
 
 
 def line_plot(series: dict[str, tuple[list, list, list | None]], xlabel: str, ylabel: str, path: Path,
-              title: str = "", logy: bool = False) -> None:
-    """series[label] = (x, mean, std or None); std is drawn as a band."""
+              title: str = "", logy: bool = False, floor: tuple[str, float] | None = None) -> None:
+    """series[label] = (x, mean, std or None); std is drawn as a band; `floor` = (label, y) a dashed reference."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for label, (x, y, s) in series.items():
@@ -84,6 +84,8 @@ def line_plot(series: dict[str, tuple[list, list, list | None]], xlabel: str, yl
         if s is not None:
             s = np.asarray(s, float)
             ax.fill_between(x, y - s, y + s, alpha=0.2)
+    if floor is not None:
+        ax.axhline(floor[1], color="gray", linestyle="--", label=floor[0])
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if logy:
