@@ -101,3 +101,27 @@ def test_pair_positions_never_cross_episodes_and_pair_targets_line_up():
     assert chunk.tolist() == [[0, 1], [5, 6], [6, 7]]
     delta = pair_target_values(Target("D", "action", None, True), Table(), pos, 2)
     assert delta.ravel().tolist() == [2, 2, 2]
+
+
+def test_recorded_datasets_get_the_named_default_groups():
+    from pathlib import Path
+
+    from lerobot_psg.evaluation.dataset import FrameTable
+    from lerobot_psg.evaluation.targets import resolve_targets
+    from lerobot_psg.sim.features import PAIR_TARGETS, PROBE_TARGETS, dataset_features
+
+    for env in ("aloha_transfer_cube", "ogbench_cube"):
+        feats = {k: {**v, "shape": list(v["shape"])} for k, v in dataset_features(env, (8, 8), ("top",)).items()}
+        table = FrameTable(root=Path(f"/data/{env}"), features=feats, stats={}, camera_key="observation.images.top",
+                           episode=np.zeros(1, int), frame_index=np.zeros(1, int))
+        single, pair, name = resolve_targets(table, f"local/{env}", "auto", None, None)
+        assert name == env
+        assert [t.name for t in single] == list(PROBE_TARGETS[env])
+        assert [t.name for t in pair] == list(PAIR_TARGETS[env])
+    # Any other dataset: generic groups from its own keys.
+    table.root, feats = Path("/data/other"), {"observation.state": {"dtype": "float32", "shape": [3]},
+                                              "action": {"dtype": "float32", "shape": [3]}}
+    table.features = feats
+    single, pair, name = resolve_targets(table, "someone/other", "auto", None, None)
+    assert name == "generic" and [t.key for t in single] == ["observation.state"]
+    assert [t.name for t in pair] == ["Action", "StateChange"]
