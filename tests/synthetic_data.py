@@ -1,4 +1,6 @@
-"""A tiny LeRobotDataset the tests generate themselves: a planar 2-link arm drawn on small RGB frames.
+"""A tiny LeRobotDataset the tests generate themselves: a planar 2-link arm drawn on small RGB frames (the same
+drawing and servo as the planar-arm goal env of lerobot_psg.evaluation, so planners trained on it can be closed-loop
+tested there).
 
 The state is the two joint angles plus the end-effector position, actions are the next joint targets, so the
 images really carry the state (a grounded encoder can recover it) and the actions really drive the dynamics."""
@@ -9,19 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def render_arm(q: np.ndarray, h: int, w: int) -> np.ndarray:
-    img = np.full((h, w, 3), 235, dtype=np.uint8)
-    base = np.array([w / 2, h / 2])
-    l1, l2 = 0.3 * min(h, w), 0.2 * min(h, w)
-    elbow = base + l1 * np.array([np.cos(q[0]), np.sin(q[0])])
-    ee = elbow + l2 * np.array([np.cos(q[0] + q[1]), np.sin(q[0] + q[1])])
-    yy, xx = np.mgrid[0:h, 0:w]
-    for p0, p1, color in ((base, elbow, (200, 40, 40)), (elbow, ee, (40, 40, 200))):
-        for s in np.linspace(0, 1, 12):
-            c = p0 + s * (p1 - p0)
-            img[(xx - c[0]) ** 2 + (yy - c[1]) ** 2 <= 2.5] = color
-    return img
+from lerobot_psg.evaluation.planar_arm_env import SERVO_GAIN, render_planar_arm
 
 
 def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, hw: tuple[int, int] = (24, 32),
@@ -45,7 +35,7 @@ def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, 
         q = rng.uniform(-np.pi, np.pi, size=2)
         for _t in range(length):
             target = q + rng.normal(0.0, 0.25, size=2)
-            frame = {f"observation.images.{camera}": render_arm(q, h, w), "action": target.astype(np.float32),
+            frame = {f"observation.images.{camera}": render_planar_arm(q, h, w), "action": target.astype(np.float32),
                      "task": "move the arm"}
             if with_state:
                 frame["observation.state"] = q.astype(np.float32)
@@ -53,7 +43,7 @@ def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, 
                     [np.cos(q[0]) * 0.6 + np.cos(q.sum()) * 0.4, np.sin(q[0]) * 0.6 + np.sin(q.sum()) * 0.4],
                     dtype=np.float32)
             ds.add_frame(frame)
-            q = q + 0.5 * (target - q)  # first-order servo towards the commanded target
+            q = q + SERVO_GAIN * (target - q)  # first-order servo towards the commanded target
         ds.save_episode()
     ds.finalize()
     return ds

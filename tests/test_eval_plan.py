@@ -1,7 +1,5 @@
 """GC-IDM on frozen latents: it trains on hindsight goals and, closed loop, beats a random policy."""
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,19 +11,8 @@ from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_fra
 from lerobot_psg.evaluation.encoders import build_encoder, embed_all
 from lerobot_psg.evaluation.gcidm import GCIDM, PlannerData, PlannerTraining, make_planner, sample_goals, train_gcidm
 from lerobot_psg.evaluation.goal_envs import planar_arm_episodes
-from lerobot_psg.evaluation.planar_arm_env import record_planar_arm_dataset, render_planar_arm
+from lerobot_psg.evaluation.planar_arm_env import record_planar_arm_dataset
 from lerobot_psg.evaluation.split import split_episodes
-
-sys.path.insert(0, str(Path(__file__).parent))
-from synthetic_data import render_arm  # noqa: E402
-
-
-def test_planar_arm_env_draws_exactly_what_the_test_datasets_hold():
-    rng = np.random.default_rng(0)
-    for _ in range(5):
-        q = rng.uniform(-np.pi, np.pi, size=2)
-        np.testing.assert_array_equal(render_planar_arm(q, 24, 32), render_arm(q, 24, 32))
-
 
 def test_goals_are_later_frames_of_the_same_demonstration():
     t = np.array([0, 5, 9, 10, 18])

@@ -2,7 +2,7 @@
 
 It lets the closed-loop planning check run on tiny data without a physics simulator: same drawing, same servo
 dynamics (q <- q + 0.5 (target - q)), so a planner trained on the recorded frames sees the same images here.
-A test pins the rendering to the dataset generator's, pixel for pixel.
+The test datasets are drawn with this very function (tests/synthetic_data.py imports it).
 """
 
 from __future__ import annotations
