@@ -15,6 +15,7 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_psg.errors import PSGConfigError
+from lerobot_psg.pretrain.configuration_psg_world_model import encoder_normalization_mapping
 from lerobot_psg.world_model.config import IMAGENET_MEAN, IMAGENET_STD, SIZE_PRESETS
 
 # The encoder's geometry. With `encoder_path` these are read from the checkpoint (and saved in this policy's
@@ -84,15 +85,7 @@ class PSGJEPAConfig(PreTrainedConfig):
     head_num_blocks: int = 4
     head_dropout: float = 0.0
 
-    normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            # The encoder resizes and normalizes images with its own saved statistics, so LeRobot passes them
-            # through as [0, 1]; ImageNet or dataset statistics here would normalize twice.
-            "VISUAL": NormalizationMode.IDENTITY,
-            "STATE": NormalizationMode.MEAN_STD,
-            "ACTION": NormalizationMode.MEAN_STD,
-        }
-    )
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=encoder_normalization_mapping)
 
     # Optimizer / scheduler presets (AdamW, warmup then cosine; LeRobot shrinks the schedule to --steps).
     optimizer_lr: float = 3e-4

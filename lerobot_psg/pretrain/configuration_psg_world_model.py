@@ -15,6 +15,15 @@ from lerobot_psg.world_model.config import SIZE_PRESETS, WorldModelConfig, load_
 GEOMETRY_FIELDS = tuple(SIZE_PRESETS["lewm"])
 
 
+def encoder_normalization_mapping() -> dict[str, NormalizationMode]:
+    """LeRobot normalization for anything that feeds the encoder (the pretraining stage and the psg_jepa policy alike).
+
+    The encoder resizes and normalizes images with its own saved statistics, so LeRobot passes them through as
+    [0, 1]; ImageNet or dataset statistics here would normalize twice. State and action are z-scored."""
+    return {"VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD}
+
+
 @PreTrainedConfig.register_subclass("psg_world_model")
 @dataclass
 class PSGWorldModelConfig(PreTrainedConfig):
@@ -62,14 +71,7 @@ class PSGWorldModelConfig(PreTrainedConfig):
     scheduler_warmup_steps: int = 1000
     scheduler_decay_steps: int = 100_000
 
-    normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            # The encoder normalizes images itself (saved with it), so LeRobot must pass them through as [0, 1].
-            "VISUAL": NormalizationMode.IDENTITY,
-            "STATE": NormalizationMode.MEAN_STD,
-            "ACTION": NormalizationMode.MEAN_STD,
-        }
-    )
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=encoder_normalization_mapping)
     push_to_hub: bool = False  # an offline run must never fail on the upload
 
     def __post_init__(self):
