@@ -209,7 +209,9 @@ def test_world_model_does_not_act():
     from lerobot_psg.pretrain.modeling_psg_world_model import PSGWorldModelPolicy
 
     assert PSGWorldModelConfig.__name__.endswith("Config")
-    with pytest.raises(NotImplementedError, match="--policy.type=psg_jepa --policy.encoder_path"):
+    from lerobot_psg.errors import NotAPolicyError
+
+    with pytest.raises(NotAPolicyError, match="--policy.type=psg_jepa --policy.encoder_path"):
         PSGWorldModelPolicy.select_action(None, {})
 
 

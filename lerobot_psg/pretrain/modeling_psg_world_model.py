@@ -11,6 +11,7 @@ from torch import Tensor
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from lerobot_psg.errors import NotAPolicyError
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
 from lerobot_psg.pretrain.statistics import delta_q_statistics, episode_lengths
 from lerobot_psg.world_model.model import WorldModel
@@ -113,10 +114,10 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
         return loss, logs
 
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        raise NotImplementedError(_NOT_A_POLICY)
+        raise NotAPolicyError(_NOT_A_POLICY)
 
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        raise NotImplementedError(_NOT_A_POLICY)
+        raise NotAPolicyError(_NOT_A_POLICY)
 
 
 _NOT_A_POLICY = (
