@@ -34,7 +34,7 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
         self.model = WorldModel(config.to_world_model_config())
         if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
             self._check_episode_lengths(Path(dataset_meta.root))
-            if config.objective().horizons:
+            if self.model.cfg.objective.horizons:
                 self._set_delta_q_statistics(Path(dataset_meta.root), dataset_stats)
 
     # --- dataset checks and statistics ----------------------------------------------------------------------
@@ -104,7 +104,7 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
                 "Training stopped before the optimizer step; the last saved checkpoint is untouched. Lower "
                 "--policy.optimizer_lr, check the dataset for NaN/inf in state or action, or resume from the last "
                 "checkpoint.")
-        obj = self.config.objective()
+        obj = self.model.cfg.objective  # resolved once at construction, not re-read from its preset file per step
         logs = {k: float(v.detach()) for k, v in terms.items() if v is not None}
         # Each term's contribution to the total, so a vanishing grounding term is visible in the logs.
         logs["sigreg_weighted"] = obj.sigreg_weight * logs["sigreg"]
