@@ -1,5 +1,6 @@
-"""Discovery shim: LeRobot imports this module by its distribution name; the real package registers everything."""
+"""Discovery shim: LeRobot imports this module by its distribution name. Importing the real package registers the
+policy types psg_world_model and psg_jepa and the env types aloha_fast and ogbench_cube."""
 
-import lerobot_psg  # noqa: F401  (registers psg_world_model, psg_jepa and the env configs)
-
-from lerobot_psg import *  # noqa: F401,F403
+from lerobot_psg import __version__  # noqa: F401
+from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig  # noqa: F401
+from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig  # noqa: F401
