@@ -15,7 +15,11 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_psg.errors import PSGConfigError
-from lerobot_psg.pretrain.configuration_psg_world_model import encoder_normalization_mapping
+from lerobot_psg.pretrain.configuration_psg_world_model import (
+    adamw_preset,
+    cosine_warmup_preset,
+    encoder_normalization_mapping,
+)
 from lerobot_psg.world_model.config import IMAGENET_MEAN, IMAGENET_STD, SIZE_PRESETS
 
 # The encoder's geometry. With `encoder_path` these are read from the checkpoint (and saved in this policy's
@@ -152,14 +156,10 @@ class PSGJEPAConfig(PreTrainedConfig):
         return None
 
     def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay,
-                           grad_clip_norm=self.optimizer_grad_clip_norm)
+        return adamw_preset(self)
 
     def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
-        return CosineDecayWithWarmupSchedulerConfig(
-            num_warmup_steps=self.scheduler_warmup_steps, num_decay_steps=self.scheduler_decay_steps,
-            peak_lr=self.optimizer_lr, decay_lr=self.optimizer_lr * 1e-2,
-        )
+        return cosine_warmup_preset(self)
 
     @property
     def resolved_encoder_lr(self) -> float:

@@ -24,6 +24,20 @@ def encoder_normalization_mapping() -> dict[str, NormalizationMode]:
             "ACTION": NormalizationMode.MEAN_STD}
 
 
+def adamw_preset(cfg) -> AdamWConfig:
+    """AdamW from a config's optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm (both policy types)."""
+    return AdamWConfig(lr=cfg.optimizer_lr, weight_decay=cfg.optimizer_weight_decay,
+                       grad_clip_norm=cfg.optimizer_grad_clip_norm)
+
+
+def cosine_warmup_preset(cfg) -> CosineDecayWithWarmupSchedulerConfig:
+    """Linear warmup, then cosine to 1% of the peak, stepped per optimizer step (LeRobot shrinks it to --steps)."""
+    return CosineDecayWithWarmupSchedulerConfig(
+        num_warmup_steps=cfg.scheduler_warmup_steps, num_decay_steps=cfg.scheduler_decay_steps,
+        peak_lr=cfg.optimizer_lr, decay_lr=cfg.optimizer_lr * 1e-2,
+    )
+
+
 @PreTrainedConfig.register_subclass("psg_world_model")
 @dataclass
 class PSGWorldModelConfig(PreTrainedConfig):
@@ -114,14 +128,10 @@ class PSGWorldModelConfig(PreTrainedConfig):
         return (self.num_frames - 1) * self.frameskip
 
     def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay,
-                           grad_clip_norm=self.optimizer_grad_clip_norm)
+        return adamw_preset(self)
 
     def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
-        return CosineDecayWithWarmupSchedulerConfig(
-            num_warmup_steps=self.scheduler_warmup_steps, num_decay_steps=self.scheduler_decay_steps,
-            peak_lr=self.optimizer_lr, decay_lr=self.optimizer_lr * 1e-2,
-        )
+        return cosine_warmup_preset(self)
 
     def validate_features(self) -> None:
         cameras = list(self.image_features)
