@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_psg.sim.renderer_cache import close_cached_renderers
+
 ARM_JOINTS = [
     "robot0:shoulder_pan_joint",
     "robot0:shoulder_lift_joint",
@@ -51,7 +53,8 @@ class FetchRecorderEnv:
         mj = self._mujoco
         if self._renderer is None:
             self._renderer = mj.Renderer(self.model, height=self.hw[0], width=self.hw[1])
-            atexit.register(_close_all)  # after the EGL display's own exit hook, so that it runs before it
+            # registered after the EGL display's own exit hook, so that it runs before it
+            atexit.register(close_cached_renderers, _CACHE)
             from gymnasium_robotics.envs.fetch.fetch_env import DEFAULT_CAMERA_CONFIG
 
             cam = mj.MjvCamera()
@@ -113,17 +116,6 @@ class FetchPickPlaceExpert:
 
 
 _CACHE: dict = {}
-
-
-def _close_all():  # close GL contexts before interpreter teardown (avoids noisy __del__ errors)
-    for rec in _CACHE.values():
-        try:
-            if rec._renderer is not None:
-                rec._renderer.close()
-                rec._renderer = None
-        except Exception:
-            pass
-    _CACHE.clear()
 
 
 def record_episode(seed: int, cameras=("front",), image_hw=(64, 64), cheap_shading=True, episode_length=50,

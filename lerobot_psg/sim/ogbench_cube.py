@@ -18,6 +18,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from lerobot_psg.sim.renderer_cache import close_cached_renderers
+
 CAMERA = "front"  # our name for OGBench's pixel camera ("front_pixels")
 N_TASKS = 5
 
@@ -76,17 +78,6 @@ def _task_target_info(env, info: dict) -> dict:
 _CACHE: dict = {}
 
 
-def _close_all():  # close GL contexts before interpreter teardown (avoids noisy __del__ errors)
-    for env in _CACHE.values():
-        try:
-            if env._renderer is not None:
-                env._renderer.close()
-                env._renderer = None
-        except Exception:
-            pass
-    _CACHE.clear()
-
-
 def record_episode(
     mode: str,
     seed: int,
@@ -106,7 +97,7 @@ def record_episode(
     key = (mode, h, cheap_shading)
     if key not in _CACHE:
         _CACHE[key] = make_cube_env("data_collection" if mode == "play" else "task", h, cheap_shading)
-        atexit.register(_close_all)
+        atexit.register(close_cached_renderers, _CACHE)
     env = _CACHE[key]
     np.random.seed(seed)  # the oracle's noise uses the global numpy RNG
     if mode == "play":
