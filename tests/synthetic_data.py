@@ -16,7 +16,9 @@ from lerobot_psg.evaluation.planar_arm_env import SERVO_GAIN, render_planar_arm
 
 def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, hw: tuple[int, int] = (24, 32),
                            repo_id: str = "local/synthetic_arm", seed: int = 0, camera: str = "top",
-                           with_state: bool = True, use_videos: bool = False):
+                           with_state: bool = True, use_videos: bool = False,
+                           tasks: tuple[str, ...] = ("move the arm",)):
+    """Episode i gets task tasks[i % len(tasks)] (a multi-task dataset when several are given)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     h, w = hw
@@ -31,12 +33,12 @@ def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, 
     ds = LeRobotDataset.create(repo_id=repo_id, fps=10, features=features, root=root, robot_type="synthetic_arm",
                                use_videos=use_videos)
     rng = np.random.default_rng(seed)
-    for _ in range(num_episodes):
+    for episode in range(num_episodes):
         q = rng.uniform(-np.pi, np.pi, size=2)
         for _t in range(length):
             target = q + rng.normal(0.0, 0.25, size=2)
             frame = {f"observation.images.{camera}": render_planar_arm(q, h, w), "action": target.astype(np.float32),
-                     "task": "move the arm"}
+                     "task": tasks[episode % len(tasks)]}
             if with_state:
                 frame["observation.state"] = q.astype(np.float32)
                 frame["observation.ee_pos"] = np.array(

@@ -95,6 +95,56 @@ def test_eval_names_the_missing_camera(trained, tmp_path):
     assert "observation.images.top" in res.stderr and "--rename_map" in res.stderr
 
 
+def test_a_new_encoder_path_on_a_policy_checkpoint_stops_lerobot_train(trained, aloha_dataset, tmp_path):
+    runs, _ = trained
+    res = subprocess.run(
+        [cli("lerobot-train"), f"--policy.path={runs / 'policy/checkpoints/000004/pretrained_model'}",
+         f"--policy.encoder_path={tmp_path / 'another_encoder'}", "--dataset.repo_id=local/aloha_transfer_cube",
+         f"--dataset.root={aloha_dataset}", f"--output_dir={tmp_path / 'out'}", "--steps=1", *COMMON],
+        capture_output=True, text=True, timeout=600)
+    assert res.returncode != 0
+    assert "cannot replace the encoder" in res.stdout + res.stderr
+
+
+def test_task_conditioning_through_lerobot_train(tmp_path):
+    """condition_on_task via the CLI: lerobot-train reads the task list of a two-task dataset; the reloaded policy
+    acts differently per task string and rejects a task it was not trained on."""
+    import torch
+    from synthetic_data import make_synthetic_dataset
+
+    from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
+
+    tasks = ["reach to the left", "reach to the right"]
+    root = tmp_path / "two_tasks"
+    make_synthetic_dataset(root, num_episodes=4, length=20, tasks=tuple(tasks))
+    run(cli("lerobot-train"), "--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.condition_on_task=true",
+        "--policy.head_hidden_dim=32", "--policy.chunk_size=2", "--policy.n_action_steps=2",
+        "--dataset.repo_id=local/synthetic_arm", f"--dataset.root={root}", f"--output_dir={tmp_path / 'policy'}",
+        "--steps=2", *COMMON)
+    ckpt = tmp_path / "policy/checkpoints/last/pretrained_model"
+    assert sorted(json.loads((ckpt / "config.json").read_text())["task_names"]) == tasks
+
+    policy = PSGJEPAPolicy.from_pretrained(ckpt)
+    obs = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.state": torch.zeros(1, 2)}
+    left, right = (policy.predict_action_chunk({**obs, "task": [t]}) for t in tasks)
+    assert not torch.equal(left, right)
+    with pytest.raises(ValueError, match="not in the training data"):
+        policy.predict_action_chunk({**obs, "task": ["stack the cubes"]})
+
+
+def test_task_conditioned_policy_gets_the_env_task_in_lerobot_eval(aloha_dataset, tmp_path):
+    """lerobot-eval passes the env's task_description as the batch's task; it is the string the recorder wrote."""
+    data = ["--dataset.repo_id=local/aloha_transfer_cube", f"--dataset.root={aloha_dataset}"]
+    run(cli("lerobot-train"), "--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.condition_on_task=true",
+        "--policy.head_hidden_dim=32", "--policy.chunk_size=2", "--policy.n_action_steps=2", *data,
+        f"--output_dir={tmp_path / 'policy'}", "--steps=1", *COMMON)
+    out = tmp_path / "eval"
+    run(cli("lerobot-eval"), f"--policy.path={tmp_path / 'policy/checkpoints/last/pretrained_model'}",
+        "--env.type=aloha_fast", "--env.image_size=48", "--env.episode_length=4", "--eval.n_episodes=1",
+        "--eval.batch_size=1", "--policy.device=cpu", f"--output_dir={out}")
+    assert json.loads((out / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
 @pytest.mark.slow
 def test_same_checkpoint_evaluates_on_the_stock_aloha_env(trained, tmp_path):
     """gym-aloha renders 480x640 whatever the training size; the encoder resizes the frames itself."""

@@ -221,6 +221,20 @@ def test_reload_refuses_weights_that_do_not_fit(tmp_path):
         PSGJEPAPolicy.from_pretrained(tmp_path / "a", config=config)
 
 
+def test_a_new_encoder_path_on_a_policy_checkpoint_is_refused(encoder_ckpt, tmp_path):
+    """lerobot-train --policy.path=<psg_jepa ckpt> --policy.encoder_path=<other> would keep the checkpoint's
+    encoder without a word; the same path (spelled differently) is fine."""
+    PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt))).save_pretrained(tmp_path / "policy")
+    other = tmp_path / "other_wm"
+    shutil.copytree(encoder_ckpt, other)
+    config = PSGJEPAConfig.from_pretrained(tmp_path / "policy")
+    config.encoder_path = str(other)
+    with pytest.raises(PSGConfigError, match="cannot replace the encoder.*--policy.type=psg_jepa"):
+        PSGJEPAPolicy.from_pretrained(tmp_path / "policy", config=config)
+    config.encoder_path = str(encoder_ckpt / ".." / encoder_ckpt.name)
+    PSGJEPAPolicy.from_pretrained(tmp_path / "policy", config=config)
+
+
 # --- freezing and parameter groups ---------------------------------------------------------------------------
 def test_frozen_encoder_gets_no_gradient_and_keeps_its_statistics(encoder_ckpt):
     policy = PSGJEPAPolicy(make_config(encoder_path=str(encoder_ckpt), freeze_encoder=True))

@@ -20,6 +20,7 @@ from lerobot.policies.utils import log_model_loading_keys
 from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot.utils.device_utils import resolve_safetensors_device
 
+from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.policy.configuration_psg_jepa import ENCODER_GEOMETRY_FIELDS, PSGJEPAConfig
 from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector
 from lerobot_psg.world_model.config import WorldModelConfig
@@ -66,10 +67,12 @@ class PSGJEPAPolicy(PreTrainedPolicy):
 
     # --- loading -----------------------------------------------------------------------------------------
     @classmethod
-    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs):
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: PSGJEPAConfig | None = None, **kwargs):
         # The checkpoint's model.safetensors holds the (possibly fine-tuned) encoder: never refetch encoder_path.
+        if config is not None:
+            _refuse_new_encoder_path(pretrained_name_or_path, config, kwargs)
         kwargs.setdefault("load_encoder_weights", False)
-        return super().from_pretrained(pretrained_name_or_path, **kwargs)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
@@ -130,12 +133,7 @@ class PSGJEPAPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         actions_hat = self.model(*self._model_inputs(batch))
-        abs_err = F.l1_loss(actions_hat, batch[ACTION], reduction="none")
-        if "action_is_pad" in batch:  # steps past the episode's end are padding, not targets
-            valid = ~batch["action_is_pad"].unsqueeze(-1)
-        else:
-            valid = torch.ones_like(abs_err[..., :1], dtype=torch.bool)
-        l1_loss = (abs_err * valid).sum() / (valid.sum() * abs_err.shape[-1]).clamp_min(1)
+        l1_loss = chunk_l1_loss(actions_hat, batch[ACTION], batch.get("action_is_pad"))
         return l1_loss, {"l1_loss": l1_loss.item()}
 
     # --- batch -> tensors --------------------------------------------------------------------------------
@@ -227,12 +225,28 @@ class PSGJEPA(nn.Module):
         return torch.cat(latents, dim=-1)
 
     def forward(self, images: list[Tensor], state: Tensor | None = None, task_ids: Tensor | None = None) -> Tensor:
-        features = [self.encode(images)]
+        return self.decode(self.encode(images), state, task_ids)
+
+    def decode(self, latents: Tensor, state: Tensor | None = None, task_ids: Tensor | None = None) -> Tensor:
+        """(B, cameras * 2 * D) latents from `encode` [+ state, task ids] -> (B, chunk_size, action_dim). Separate
+        from `forward` so that the latents of a frozen encoder can be computed once and reused
+        (benchmarks/chunk_size_sweep.py)."""
+        features = [latents]
         if self.proprio_projector is not None:
             features.append(self.proprio_projector(state))
         if self.task_embedding is not None:
             features.append(self.task_embedding(task_ids))
         return self.head(torch.cat(features, dim=-1))
+
+
+def chunk_l1_loss(actions_hat: Tensor, actions: Tensor, action_is_pad: Tensor | None = None) -> Tensor:
+    """Mean absolute error over the (B, chunk, A) chunk, skipping the steps that `action_is_pad` (B, chunk) marks:
+    past an episode's end the dataset repeats its last action, which is padding, not a target."""
+    abs_err = F.l1_loss(actions_hat, actions, reduction="none")
+    if action_is_pad is None:
+        return abs_err.mean()
+    valid = ~action_is_pad.unsqueeze(-1)
+    return (abs_err * valid).sum() / (valid.sum() * abs_err.shape[-1]).clamp_min(1)
 
 
 # --- checks with actionable errors ---------------------------------------------------------------------------
@@ -256,6 +270,27 @@ def _check_dataset_has_features(config: PSGJEPAConfig, dataset_meta) -> None:
             f"the dataset {getattr(dataset_meta, 'repo_id', '')} lacks feature(s) {missing} that this psg_jepa "
             f"config declares (dataset features: {sorted(dataset_meta.features)}). Use a dataset that has them, "
             "or adjust --policy.camera_keys / --policy.use_proprio=false.")
+
+
+def _same_source(a: str | None, b: str | None) -> bool:
+    if a is None or b is None:
+        return a == b
+    if Path(a).exists() and Path(b).exists():
+        return Path(a).resolve() == Path(b).resolve()
+    return str(a) == str(b)
+
+
+def _refuse_new_encoder_path(pretrained_name_or_path, config: PSGJEPAConfig, kwargs: dict) -> None:
+    """`--policy.path=<psg_jepa checkpoint> --policy.encoder_path=<other>` would silently keep the checkpoint's
+    encoder (its weights are in model.safetensors); say so instead of training on the wrong encoder."""
+    hub_kwargs = {k: kwargs[k] for k in ("revision", "cache_dir", "local_files_only", "token") if k in kwargs}
+    saved = PSGJEPAConfig.from_pretrained(pretrained_name_or_path, **hub_kwargs)
+    if not _same_source(saved.encoder_path, config.encoder_path):
+        raise PSGConfigError(
+            f"--policy.encoder_path={config.encoder_path} cannot replace the encoder of the policy checkpoint "
+            f"{pretrained_name_or_path}: its model.safetensors already holds the encoder it was trained with (from "
+            f"{saved.encoder_path}). Drop --policy.encoder_path to go on with that encoder, or start a new policy "
+            f"on the other one: lerobot-train --policy.type=psg_jepa --policy.encoder_path={config.encoder_path}")
 
 
 def _load_pretrained_encoder(config: PSGJEPAConfig) -> ImageEncoder:

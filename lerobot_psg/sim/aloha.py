@@ -29,6 +29,8 @@ from gym_aloha.tasks.sim_end_effector import InsertionEndEffectorTask, TransferC
 from gym_aloha.utils import sample_box_pose, sample_insertion_pose
 from gymnasium import spaces
 
+from lerobot_psg.sim.features import ENV_SPECS
+
 ALOHA_CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
 ALOHA_TASKS = ("transfer_cube", "insertion")
 FPS = 50
@@ -164,11 +166,8 @@ class FastAlohaEnv(gym.Env):
         self._env = make_joint_physics(task)
         if cheap_shading:
             apply_cheap_shading(self._env.physics)
-        self.task_description = (
-            "pick up the cube with the right arm and transfer it to the left arm"
-            if task == "transfer_cube"
-            else "pick up the socket and the peg and insert the peg into the socket"
-        )
+        # The task string the recorder writes to the dataset: a task-conditioned policy sees the same one at eval.
+        self.task_description = ENV_SPECS[f"aloha_{task}"].task
         h, w = self.image_hw
         img_space = spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8)
         obs_spaces: dict[str, spaces.Space] = {}

@@ -1,0 +1,236 @@
+"""Which `chunk_size` works best for psg_jepa on ALOHA transfer cube: one script, every chunk size side by side.
+
+For each chunk size (and seed) the script trains a psg_jepa policy on the same frozen encoder and the same
+demonstrations, writes it as a LeRobot policy checkpoint, and evaluates it with the real `lerobot-eval` on
+`aloha_fast` with the same episode seeds. Reported per chunk size: success rate, mean max reward (transfer cube's
+reward stages: 1 touched, 2 lifted, 3 transferred, 4 success; a useful signal when every success rate is low) and
+the training L1.
+
+Only the head (and the proprio projector) is trained, as in the CPU example (`--policy.freeze_encoder=true`).
+With the encoder frozen and no image augmentation its latents are fixed, so they are computed once for every frame
+and the head is trained on them: the same loss (`chunk_l1_loss`), optimizer and schedule presets, inputs (the
+frame `frame_gap` steps back clamped at the episode start, as LeRobot's padded windows are) and padded chunks as
+`lerobot-train --policy.type=psg_jepa`, at a fraction of the cost. The policies it writes are ordinary checkpoints.
+
+    lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 --root=data/aloha_transfer_cube_96 \\
+        --image_size=96 --cameras=top
+    lerobot-train --policy.type=psg_world_model ... --output_dir=outputs/wm_psg    # docs/results.md, section 4
+    OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/chunk_size_sweep.py \\
+        --dataset_root=data/aloha_transfer_cube_96 --encoder=outputs/wm_psg --output_dir=outputs/chunk_sweep
+
+Writes results.json, results.md and chunk_size_sweep.png to --output_dir.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+
+BIN = Path(sys.executable).parent
+
+
+def build_policy(args, meta, chunk_size: int):
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+
+    cfg = PSGJEPAConfig(encoder_path=args.encoder, freeze_encoder=True, chunk_size=chunk_size,
+                        n_action_steps=chunk_size, device=args.device)
+    return make_policy(cfg, ds_meta=meta)  # what lerobot-train calls: features from the dataset, encoder loaded
+
+
+def frame_index(episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First and last global frame index of each frame's episode (frames are in episode order)."""
+    starts = np.r_[0, np.flatnonzero(np.diff(episode)) + 1]
+    ends = np.r_[starts[1:], len(episode)] - 1
+    lengths = ends - starts + 1
+    return np.repeat(starts, lengths), np.repeat(ends, lengths)
+
+
+@torch.no_grad()
+def cache_inputs(policy, preprocessor, table, repo_id: str, batch_size: int = 128):
+    """Frozen-encoder latents of every frame (N, D), plus the normalized state (N, S) and action (N, A)."""
+    from lerobot_psg.evaluation.dataset import iterate_images
+
+    (camera,) = policy.config.cameras  # the sweep covers the one-camera ALOHA setup
+    if camera != table.camera_key:
+        raise ValueError(f"policy camera {camera} != dataset camera {table.camera_key}")
+    encoder = policy.model.encoder.eval()
+    latents = []
+    for images in tqdm(iterate_images(table, repo_id, batch_size=batch_size), total=-(-len(table) // batch_size),
+                       desc="encoding frames", unit="batch"):
+        # The preprocessor leaves images as they are (VISUAL = IDENTITY); the encoder resizes and normalizes them.
+        latents.append(encoder(images.to(policy.config.device)).float())
+    state = torch.as_tensor(table.column("observation.state"), dtype=torch.float32)
+    action = torch.as_tensor(table.column("action"), dtype=torch.float32)
+    normalized = preprocessor({"observation.state": state, "action": action})  # LeRobot's own MEAN_STD step
+    return torch.cat(latents), normalized["observation.state"], normalized["action"]
+
+
+def train_head(policy, cache, episode: np.ndarray, steps: int, batch_size: int, seed: int) -> float:
+    from lerobot_psg.policy.modeling_psg_jepa import chunk_l1_loss
+
+    cfg = policy.config
+    latents, state, action = cache
+    first, last = frame_index(episode)
+    first, last = torch.as_tensor(first), torch.as_tensor(last)
+    offsets = torch.arange(cfg.chunk_size)
+    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
+    scheduler = cfg.get_scheduler_preset().build(optimizer, num_training_steps=steps)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    generator = torch.Generator().manual_seed(seed)
+    policy.train()
+    losses = []
+    for _ in tqdm(range(steps), desc=f"chunk {cfg.chunk_size} seed {seed}", unit="step", leave=False):
+        t = torch.randint(len(episode), (batch_size,), generator=generator)
+        earlier = torch.maximum(t - cfg.frame_gap, first[t])
+        future = t[:, None] + offsets
+        is_pad = future > last[t][:, None]
+        future = torch.minimum(future, last[t][:, None])
+        features = torch.cat([latents[earlier], latents[t]], dim=-1)
+        loss = chunk_l1_loss(policy.model.decode(features, state[t] if cfg.uses_proprio else None), action[future],
+                             is_pad)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.optimizer_grad_clip_norm)
+        optimizer.step()
+        scheduler.step()
+        losses.append(loss.item())
+    return float(np.mean(losses[-max(1, steps // 20):]))
+
+
+def evaluate(checkpoint: Path, args, out: Path) -> dict:
+    h, w = args.image_hw
+    cmd = [BIN / "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=aloha_fast",
+           "--env.task=AlohaTransferCube-v0", f"--env.observation_height={h}", f"--env.observation_width={w}",
+           "--env.cameras=top",
+           # lerobot-eval films the first 10 episodes; at the observation size that costs little
+           f"--env.visualization_height={h}", f"--env.visualization_width={w}", f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_batch}",
+           f"--policy.device={args.device}", f"--seed={args.eval_seed}", f"--output_dir={out}"]
+    with open(out.parent / f"{out.name}.log", "w") as log:
+        res = subprocess.run([str(c) for c in cmd], stdout=log, stderr=subprocess.STDOUT)
+    if res.returncode != 0:
+        raise SystemExit(f"lerobot-eval failed for {checkpoint}; see {out.parent / f'{out.name}.log'}")
+    info = json.loads((out / "eval_info.json").read_text())
+    (task,) = info["per_task"]
+    return {"success_rate": info["overall"]["pc_success"] / 100, "avg_max_reward": info["overall"]["avg_max_reward"],
+            "max_rewards": task["metrics"]["max_rewards"]}
+
+
+def summarize(results: list[dict]) -> dict:
+    by_chunk: dict[int, list[dict]] = {}
+    for r in results:
+        by_chunk.setdefault(r["chunk_size"], []).append(r)
+    table = {}
+    for chunk, runs in sorted(by_chunk.items()):
+        rewards = np.concatenate([r["max_rewards"] for r in runs])
+        table[chunk] = {
+            "seeds": len(runs),
+            "episodes": len(rewards),
+            "success_rate": float(np.mean([r["success_rate"] for r in runs])),
+            "avg_max_reward": float(rewards.mean()),
+            "avg_max_reward_sem": float(rewards.std(ddof=1) / np.sqrt(len(rewards))) if len(rewards) > 1 else 0.0,
+            "lifted_rate": float(np.mean(rewards >= 2)),
+            "train_l1": float(np.mean([r["train_l1"] for r in runs])),
+        }
+    return table
+
+
+def write_report(table: dict, args, out: Path, seconds: float) -> None:
+    from lerobot_psg.evaluation.report import line_plot, markdown_table, write_json
+
+    rows = [[str(c), str(v["seeds"]), str(v["episodes"]), f"{100 * v['success_rate']:.0f}%",
+             f"{v['avg_max_reward']:.2f} ± {v['avg_max_reward_sem']:.2f}", f"{100 * v['lifted_rate']:.0f}%",
+             f"{v['train_l1']:.3f}"] for c, v in table.items()]
+    header = ["chunk_size (= n_action_steps)", "seeds", "eval episodes", "success", "mean max reward (0-4) ± sem",
+              "lifted (reward >= 2)", "train L1 (normalized)"]
+    best = max(table, key=lambda c: (table[c]["success_rate"], table[c]["avg_max_reward"]))
+    text = (f"Encoder {args.encoder} (frozen), dataset {args.dataset_root}, {args.steps} head steps at batch "
+            f"{args.batch_size}, lerobot-eval on aloha_fast {args.image_hw[0]}x{args.image_hw[1]} from seed "
+            f"{args.eval_seed}; {seconds / 60:.0f} min in all.\n\n"
+            + markdown_table(header, rows) + f"\n\nBest by success rate, then mean max reward: chunk_size={best}.\n")
+    (out / "results.md").write_text(text)
+    write_json(out / "results.json", {"args": {k: str(v) for k, v in vars(args).items()}, "by_chunk_size": table,
+                                      "best_chunk_size": best, "seconds": seconds})
+    chunks = list(table)
+    line_plot({"mean max reward (0-4)": (chunks, [table[c]["avg_max_reward"] for c in chunks],
+                                         [table[c]["avg_max_reward_sem"] for c in chunks]),
+               "success rate x 4": (chunks, [4 * table[c]["success_rate"] for c in chunks], None)},
+              xlabel="chunk_size (= n_action_steps)", ylabel="reward stage reached", path=out / "chunk_size_sweep.png",
+              title="psg_jepa on ALOHA transfer cube (aloha_fast)")
+    print(text)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--dataset_root", required=True, help="a LeRobotDataset recorded with lerobot-psg-record")
+    p.add_argument("--repo_id", default="local/aloha_transfer_cube")
+    p.add_argument("--encoder", required=True, help="psg_world_model checkpoint (folder or Hub repo id)")
+    p.add_argument("--chunk_sizes", default="1,4,8,16,25,50")
+    p.add_argument("--seeds", default="0")
+    p.add_argument("--steps", type=int, default=2000, help="head training steps per run")
+    p.add_argument("--batch_size", type=int, default=64)
+    p.add_argument("--eval_episodes", type=int, default=10)
+    p.add_argument("--eval_batch", type=int, default=1, help="lerobot-eval --eval.batch_size (envs in parallel)")
+    p.add_argument("--eval_seed", type=int, default=1000, help="first env seed; demos use seeds below 1000")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--output_dir", type=Path, default=Path("outputs/chunk_size_sweep"))
+    args = p.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
+
+    t0 = time.time()
+    out = args.output_dir.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
+    table = load_frame_table(DatasetArgs(repo_id=args.repo_id, root=args.dataset_root))
+    args.image_hw = tuple(meta.features[table.camera_key]["shape"][:2])
+    chunk_sizes = [int(c) for c in args.chunk_sizes.split(",")]
+    seeds = [int(s) for s in args.seeds.split(",")]
+
+    policy = build_policy(args, meta, chunk_sizes[0])
+    preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    cache_file = out / "inputs_cache.pt"  # reused by a rerun with the same encoder and dataset
+    key = {"encoder": str(Path(args.encoder).resolve()), "dataset": str(Path(args.dataset_root).resolve())}
+    cached = torch.load(cache_file) if cache_file.is_file() else None
+    if cached is not None and cached["key"] == key:
+        cache = cached["tensors"]
+    else:
+        cache = cache_inputs(policy, preprocessor, table, args.repo_id)
+        torch.save({"key": key, "tensors": cache}, cache_file)
+
+    results = []
+    for chunk in chunk_sizes:
+        for seed in seeds:
+            torch.manual_seed(seed)
+            policy = build_policy(args, meta, chunk)
+            train_l1 = train_head(policy, cache, table.episode, args.steps, args.batch_size, seed)
+            ckpt = out / f"chunk{chunk}_seed{seed}" / "pretrained_model"
+            preprocessor, postprocessor = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+            for part in (policy, preprocessor, postprocessor):
+                part.save_pretrained(ckpt)
+            run = {"chunk_size": chunk, "seed": seed, "train_l1": train_l1,
+                   **evaluate(ckpt, args, out / f"chunk{chunk}_seed{seed}" / "eval")}
+            results.append(run)
+            print(json.dumps({k: v for k, v in run.items() if k != "max_rewards"}), flush=True)
+            (out / "runs.json").write_text(json.dumps(results, indent=2))
+    write_report(summarize(results), args, out, time.time() - t0)
+
+
+if __name__ == "__main__":
+    main()
