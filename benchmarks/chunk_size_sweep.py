@@ -49,12 +49,24 @@ def build_policy(args, meta, chunk_size: int):
     return make_policy(cfg, ds_meta=meta)  # what lerobot-train calls: features from the dataset, encoder loaded
 
 
-def frame_index(episode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def episode_bounds(episode: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
     """First and last global frame index of each frame's episode (frames are in episode order)."""
     starts = np.r_[0, np.flatnonzero(np.diff(episode)) + 1]
     ends = np.r_[starts[1:], len(episode)] - 1
     lengths = ends - starts + 1
-    return np.repeat(starts, lengths), np.repeat(ends, lengths)
+    return torch.as_tensor(np.repeat(starts, lengths)), torch.as_tensor(np.repeat(ends, lengths))
+
+
+def head_batch(cache, bounds, t: torch.Tensor, frame_gap: int, chunk_size: int):
+    """What lerobot-train feeds psg_jepa's head for frames t, from the cached latents: (earlier, current) latents
+    with the earlier frame clamped at the episode start, the state, the action chunk with its padding mask."""
+    latents, state, action = cache
+    first, last = bounds
+    earlier = torch.maximum(t - frame_gap, first[t])
+    future = t[:, None] + torch.arange(chunk_size)
+    is_pad = future > last[t][:, None]
+    future = torch.minimum(future, last[t][:, None])
+    return torch.cat([latents[earlier], latents[t]], dim=-1), state[t], action[future], is_pad
 
 
 @torch.no_grad()
@@ -81,10 +93,7 @@ def train_head(policy, cache, episode: np.ndarray, steps: int, batch_size: int, 
     from lerobot_psg.policy.modeling_psg_jepa import chunk_l1_loss
 
     cfg = policy.config
-    latents, state, action = cache
-    first, last = frame_index(episode)
-    first, last = torch.as_tensor(first), torch.as_tensor(last)
-    offsets = torch.arange(cfg.chunk_size)
+    bounds = episode_bounds(episode)
     optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
     scheduler = cfg.get_scheduler_preset().build(optimizer, num_training_steps=steps)
     params = [p for group in optimizer.param_groups for p in group["params"]]
@@ -93,13 +102,8 @@ def train_head(policy, cache, episode: np.ndarray, steps: int, batch_size: int, 
     losses = []
     for _ in tqdm(range(steps), desc=f"chunk {cfg.chunk_size} seed {seed}", unit="step", leave=False):
         t = torch.randint(len(episode), (batch_size,), generator=generator)
-        earlier = torch.maximum(t - cfg.frame_gap, first[t])
-        future = t[:, None] + offsets
-        is_pad = future > last[t][:, None]
-        future = torch.minimum(future, last[t][:, None])
-        features = torch.cat([latents[earlier], latents[t]], dim=-1)
-        loss = chunk_l1_loss(policy.model.decode(features, state[t] if cfg.uses_proprio else None), action[future],
-                             is_pad)
+        features, state, actions, is_pad = head_batch(cache, bounds, t, cfg.frame_gap, cfg.chunk_size)
+        loss = chunk_l1_loss(policy.model.decode(features, state if cfg.uses_proprio else None), actions, is_pad)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, cfg.optimizer_grad_clip_norm)

@@ -89,8 +89,9 @@ def main() -> None:
     if not (data / "meta" / "info.json").is_file():
         h, w = rec["image_size"]
         run([BIN / "lerobot-psg-record", f"--env={preset['env']}",
-             f"--num_episodes={a.episodes or rec['num_episodes']}", f"--root={data}", f"--image_size={h}x{w}", f"--cameras={','.join(rec['cameras'])}",
-             f"--num_workers={rec.get('num_workers', 1)}", "--overwrite"], out / "record.log", timings, "record")
+             f"--num_episodes={a.episodes or rec['num_episodes']}", f"--root={data}", f"--image_size={h}x{w}",
+             f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}", "--overwrite"],
+            out / "record.log", timings, "record")
     dataset = [f"--dataset.repo_id=local/{preset['env']}", f"--dataset.root={data}"]
 
     encoder = a.encoder_path
