@@ -14,11 +14,12 @@ frame `frame_gap` steps back clamped at the episode start, as LeRobot's padded w
 
     lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 --root=data/aloha_transfer_cube_96 \\
         --image_size=96 --cameras=top
-    lerobot-train --policy.type=psg_world_model ... --output_dir=outputs/wm_psg    # docs/results.md, section 4
+    lerobot-train --policy.type=psg_world_model ... --output_dir=outputs/wm_psg    # docs/results.md, section 5
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/chunk_size_sweep.py \\
         --dataset_root=data/aloha_transfer_cube_96 --encoder=outputs/wm_psg --output_dir=outputs/chunk_sweep
 
-Writes results.json, results.md and chunk_size_sweep.png to --output_dir.
+Writes results.json, results.md and chunk_size_sweep.png to --output_dir. Every finished run is kept in
+runs.json there, so rerunning with more --seeds (or after an interruption) only runs what is missing.
 """
 
 from __future__ import annotations
@@ -113,14 +114,15 @@ def train_head(policy, cache, episode: np.ndarray, steps: int, batch_size: int, 
     return float(np.mean(losses[-max(1, steps // 20):]))
 
 
-def evaluate(checkpoint: Path, args, out: Path) -> dict:
+def evaluate(checkpoint: Path, args, out: Path, env_seed: int) -> dict:
     h, w = args.image_hw
     cmd = [BIN / "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=aloha_fast",
            "--env.task=AlohaTransferCube-v0", f"--env.observation_height={h}", f"--env.observation_width={w}",
            "--env.cameras=top",
            # lerobot-eval films the first 10 episodes; at the observation size that costs little
-           f"--env.visualization_height={h}", f"--env.visualization_width={w}", f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_batch}",
-           f"--policy.device={args.device}", f"--seed={args.eval_seed}", f"--output_dir={out}"]
+           f"--env.visualization_height={h}", f"--env.visualization_width={w}",
+           f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_batch}",
+           f"--policy.device={args.device}", f"--seed={env_seed}", f"--output_dir={out}"]
     with open(out.parent / f"{out.name}.log", "w") as log:
         res = subprocess.run([str(c) for c in cmd], stdout=log, stderr=subprocess.STDOUT)
     if res.returncode != 0:
@@ -150,7 +152,7 @@ def summarize(results: list[dict]) -> dict:
     return table
 
 
-def write_report(table: dict, args, out: Path, seconds: float) -> None:
+def write_report(table: dict, args, out: Path) -> None:
     from lerobot_psg.evaluation.report import line_plot, markdown_table, write_json
 
     rows = [[str(c), str(v["seeds"]), str(v["episodes"]), f"{100 * v['success_rate']:.0f}%",
@@ -160,12 +162,12 @@ def write_report(table: dict, args, out: Path, seconds: float) -> None:
               "lifted (reward >= 2)", "train L1 (normalized)"]
     best = max(table, key=lambda c: (table[c]["success_rate"], table[c]["avg_max_reward"]))
     text = (f"Encoder {args.encoder} (frozen), dataset {args.dataset_root}, {args.steps} head steps at batch "
-            f"{args.batch_size}, lerobot-eval on aloha_fast {args.image_hw[0]}x{args.image_hw[1]} from seed "
-            f"{args.eval_seed}; {seconds / 60:.0f} min in all.\n\n"
+            f"{args.batch_size}, lerobot-eval on aloha_fast {args.image_hw[0]}x{args.image_hw[1]}, env seeds "
+            f"{args.eval_seed} + 100 x training seed onwards.\n\n"
             + markdown_table(header, rows) + f"\n\nBest by success rate, then mean max reward: chunk_size={best}.\n")
     (out / "results.md").write_text(text)
     write_json(out / "results.json", {"args": {k: str(v) for k, v in vars(args).items()}, "by_chunk_size": table,
-                                      "best_chunk_size": best, "seconds": seconds})
+                                      "best_chunk_size": best})
     chunks = list(table)
     line_plot({"mean max reward (0-4)": (chunks, [table[c]["avg_max_reward"] for c in chunks],
                                          [table[c]["avg_max_reward_sem"] for c in chunks]),
@@ -186,7 +188,8 @@ def main() -> None:
     p.add_argument("--batch_size", type=int, default=64)
     p.add_argument("--eval_episodes", type=int, default=10)
     p.add_argument("--eval_batch", type=int, default=1, help="lerobot-eval --eval.batch_size (envs in parallel)")
-    p.add_argument("--eval_seed", type=int, default=1000, help="first env seed; demos use seeds below 1000")
+    p.add_argument("--eval_seed", type=int, default=1000,
+                   help="first env seed of training seed 0 (seed s starts at eval_seed + 100 s); demos use 0..999")
     p.add_argument("--device", default="cpu")
     p.add_argument("--output_dir", type=Path, default=Path("outputs/chunk_size_sweep"))
     args = p.parse_args()
@@ -198,7 +201,6 @@ def main() -> None:
 
     from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
 
-    t0 = time.time()
     out = args.output_dir.resolve()
     out.mkdir(parents=True, exist_ok=True)
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
@@ -218,22 +220,31 @@ def main() -> None:
         cache = cache_inputs(policy, preprocessor, table, args.repo_id)
         torch.save({"key": key, "tensors": cache}, cache_file)
 
-    results = []
+    # Runs already in runs.json (an interrupted sweep, or more seeds added later) are kept, not redone.
+    runs_file = out / "runs.json"
+    results = json.loads(runs_file.read_text()) if runs_file.is_file() else []
     for chunk in chunk_sizes:
         for seed in seeds:
+            if any(r["chunk_size"] == chunk and r["seed"] == seed for r in results):
+                continue
             torch.manual_seed(seed)
             policy = build_policy(args, meta, chunk)
+            t_train = time.time()
             train_l1 = train_head(policy, cache, table.episode, args.steps, args.batch_size, seed)
+            t_eval = time.time()
             ckpt = out / f"chunk{chunk}_seed{seed}" / "pretrained_model"
             preprocessor, postprocessor = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
             for part in (policy, preprocessor, postprocessor):
                 part.save_pretrained(ckpt)
             run = {"chunk_size": chunk, "seed": seed, "train_l1": train_l1,
-                   **evaluate(ckpt, args, out / f"chunk{chunk}_seed{seed}" / "eval")}
+                   # Every chunk size meets the same episodes; each training seed meets new ones.
+                   **evaluate(ckpt, args, out / f"chunk{chunk}_seed{seed}" / "eval", args.eval_seed + 100 * seed),
+                   "train_seconds": round(t_eval - t_train, 1), "eval_seconds": round(time.time() - t_eval, 1)}
             results.append(run)
             print(json.dumps({k: v for k, v in run.items() if k != "max_rewards"}), flush=True)
-            (out / "runs.json").write_text(json.dumps(results, indent=2))
-    write_report(summarize(results), args, out, time.time() - t0)
+            runs_file.write_text(json.dumps(results, indent=2))
+    selected = [r for r in results if r["chunk_size"] in chunk_sizes and r["seed"] in seeds]
+    write_report(summarize(selected), args, out)
 
 
 if __name__ == "__main__":
