@@ -20,6 +20,11 @@ frame `frame_gap` steps back clamped at the episode start, as LeRobot's padded w
 
 Writes results.json, results.md and chunk_size_sweep.png to --output_dir. Every finished run is kept in
 runs.json there, so rerunning with more --seeds (or after an interruption) only runs what is missing.
+
+Measured 2026-12-14 on the 2-core CPU (docs/results.md, section 6): 50 demos at 96x96, the 600-step psg encoder,
+`--seeds=0,1 --eval_episodes=10 --eval_batch=2`, about 5 min per run. No chunk size succeeded (0/20 each); mean max
+reward 0.10 (chunk 1), 0.45 (8), 0.50 (16), 0.50 (25), 0.40 (50), each ± 0.17-0.18 sem: one-step chunks are clearly
+worse, 8 to 50 are within noise of each other. The ALOHA configs use 16, the best with ties going to the smaller.
 """
 
 from __future__ import annotations
@@ -160,11 +165,13 @@ def write_report(table: dict, args, out: Path) -> None:
              f"{v['train_l1']:.3f}"] for c, v in table.items()]
     header = ["chunk_size (= n_action_steps)", "seeds", "eval episodes", "success", "mean max reward (0-4) ± sem",
               "lifted (reward >= 2)", "train L1 (normalized)"]
-    best = max(table, key=lambda c: (table[c]["success_rate"], table[c]["avg_max_reward"]))
+    # Ties go to the smaller chunk (it re-plans more often for the same cost per query).
+    best = max(table, key=lambda c: (table[c]["success_rate"], table[c]["avg_max_reward"], -c))
     text = (f"Encoder {args.encoder} (frozen), dataset {args.dataset_root}, {args.steps} head steps at batch "
             f"{args.batch_size}, lerobot-eval on aloha_fast {args.image_hw[0]}x{args.image_hw[1]}, env seeds "
             f"{args.eval_seed} + 100 x training seed onwards.\n\n"
-            + markdown_table(header, rows) + f"\n\nBest by success rate, then mean max reward: chunk_size={best}.\n")
+            + markdown_table(header, rows)
+            + f"\n\nBest by success rate, then mean max reward (ties: the smaller chunk): chunk_size={best}.\n")
     (out / "results.md").write_text(text)
     write_json(out / "results.json", {"args": {k: str(v) for k, v in vars(args).items()}, "by_chunk_size": table,
                                       "best_chunk_size": best})

@@ -114,7 +114,8 @@ def main():
     torch.set_num_threads(a.threads)
     h, w = a.height, a.width
     candidates = {
-        # The example's CPU config (64 px ViT, chunk 25 as OFT on ALOHA), the paper's chunk 8, the GPU config.
+        # The CPU preset's 64 px ViT with OFT's ALOHA chunk (25) and the paper's (8), and the GPU preset's ViT. The
+        # example configs use chunk 16 (benchmarks/chunk_size_sweep.py); a query costs about the same at 8 or 25.
         "psg_jepa cpu-preset chunk25": lambda: psg_jepa(h, w, "cpu", 25, 25),
         "psg_jepa cpu-preset chunk8": lambda: psg_jepa(h, w, "cpu", 8, 8),
         "psg_jepa lewm-preset chunk25": lambda: psg_jepa(h, w, "lewm", 25, 25),
