@@ -22,19 +22,24 @@ def _run(args, timeout=900):
     return res
 
 
+def _train_tiny_act(root: Path, repo_id: str, out: Path) -> Path:
+    """Stock lerobot-train --policy.type=act for 5 steps (a small model, no backbone download); returns the
+    checkpoint's pretrained_model folder."""
+    _run([BIN / "lerobot-train", "--policy.type=act", f"--dataset.repo_id={repo_id}", f"--dataset.root={root}",
+          "--policy.dim_model=64", "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1",
+          "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.pretrained_backbone_weights=null",
+          "--policy.push_to_hub=false", "--policy.device=cpu", "--num_workers=0", "--steps=5", "--batch_size=2",
+          "--wandb.enable=false", f"--output_dir={out}"])
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
 @pytest.mark.slow
 def test_act_train_then_eval_on_aloha_fast(tmp_path):
     from lerobot_psg.sim.record import record_dataset
 
     root = record_dataset("aloha_transfer_cube", 2, tmp_path / "tc", image_size=64, episode_length=250,
                           progress=False)
-    out = tmp_path / "act"
-    _run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/aloha_transfer_cube",
-          f"--dataset.root={root}", "--policy.dim_model=64", "--policy.n_encoder_layers=1",
-          "--policy.n_decoder_layers=1", "--policy.chunk_size=10", "--policy.n_action_steps=10",
-          "--policy.pretrained_backbone_weights=null", "--policy.push_to_hub=false", "--policy.device=cpu",
-          "--num_workers=0", "--steps=5", "--batch_size=2", "--wandb.enable=false", f"--output_dir={out}"])
-    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    ckpt = _train_tiny_act(root, "local/aloha_transfer_cube", tmp_path / "act")
     assert (ckpt / "model.safetensors").is_file()
     eval_out = tmp_path / "eval"
     _run([BIN / "lerobot-eval", f"--policy.path={ckpt}", "--policy.device=cpu", "--env.type=aloha_fast",
@@ -52,14 +57,9 @@ def test_act_train_then_eval_on_ogbench_cube(tmp_path):
     from lerobot_psg.sim.record import record_dataset
 
     root = record_dataset("ogbench_cube_task", 2, tmp_path / "og", image_size=48, progress=False)
-    out = tmp_path / "act"
-    _run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/ogbench_cube_task",
-          f"--dataset.root={root}", "--policy.dim_model=64", "--policy.n_encoder_layers=1",
-          "--policy.n_decoder_layers=1", "--policy.chunk_size=10", "--policy.n_action_steps=10",
-          "--policy.pretrained_backbone_weights=null", "--policy.push_to_hub=false", "--policy.device=cpu",
-          "--num_workers=0", "--steps=5", "--batch_size=2", "--wandb.enable=false", f"--output_dir={out}"])
+    ckpt = _train_tiny_act(root, "local/ogbench_cube_task", tmp_path / "act")
     eval_out = tmp_path / "eval"
-    _run([BIN / "lerobot-eval", f"--policy.path={out / 'checkpoints' / 'last' / 'pretrained_model'}",
+    _run([BIN / "lerobot-eval", f"--policy.path={ckpt}",
           "--policy.device=cpu", "--env.type=ogbench_cube", "--env.task_ids=1,3", "--env.goal_image=false",
           "--env.image_size=48", "--env.episode_length=20", "--eval.n_episodes=1", "--eval.batch_size=1",
           f"--output_dir={eval_out}"])
