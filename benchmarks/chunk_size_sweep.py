@@ -189,7 +189,7 @@ def main() -> None:
     p.add_argument("--dataset_root", required=True, help="a LeRobotDataset recorded with lerobot-psg-record")
     p.add_argument("--repo_id", default="local/aloha_transfer_cube")
     p.add_argument("--encoder", required=True, help="psg_world_model checkpoint (folder or Hub repo id)")
-    p.add_argument("--chunk_sizes", default="1,4,8,16,25,50")
+    p.add_argument("--chunk_sizes", default="1,8,16,25,50")
     p.add_argument("--seeds", default="0")
     p.add_argument("--steps", type=int, default=2000, help="head training steps per run")
     p.add_argument("--batch_size", type=int, default=64)
@@ -201,29 +201,29 @@ def main() -> None:
     p.add_argument("--output_dir", type=Path, default=Path("outputs/chunk_size_sweep"))
     args = p.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
 
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_pre_post_processors
 
+    from lerobot_psg.evaluation.common_cli import parse_ints, setup
     from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
 
+    setup(seed=0, threads=int(os.environ.get("OMP_NUM_THREADS", "1")))
     out = args.output_dir.resolve()
     out.mkdir(parents=True, exist_ok=True)
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
     table = load_frame_table(DatasetArgs(repo_id=args.repo_id, root=args.dataset_root))
     args.image_hw = tuple(meta.features[table.camera_key]["shape"][:2])
-    chunk_sizes = [int(c) for c in args.chunk_sizes.split(",")]
-    seeds = [int(s) for s in args.seeds.split(",")]
+    chunk_sizes, seeds = parse_ints(args.chunk_sizes), parse_ints(args.seeds)
 
-    policy = build_policy(args, meta, chunk_sizes[0])
-    preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
     cache_file = out / "inputs_cache.pt"  # reused by a rerun with the same encoder and dataset
     key = {"encoder": str(Path(args.encoder).resolve()), "dataset": str(Path(args.dataset_root).resolve())}
     cached = torch.load(cache_file) if cache_file.is_file() else None
     if cached is not None and cached["key"] == key:
         cache = cached["tensors"]
     else:
+        policy = build_policy(args, meta, chunk_sizes[0])
+        preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
         cache = cache_inputs(policy, preprocessor, table, args.repo_id)
         torch.save({"key": key, "tensors": cache}, cache_file)
 
