@@ -7,10 +7,9 @@ reward stages: 1 touched, 2 lifted, 3 transferred, 4 success; a useful signal wh
 the training L1.
 
 Only the head (and the proprio projector) is trained, as in the CPU example (`--policy.freeze_encoder=true`).
-With the encoder frozen and no image augmentation its latents are fixed, so they are computed once for every frame
-and the head is trained on them: the same loss (`chunk_l1_loss`), optimizer and schedule presets, inputs (the
-frame `frame_gap` steps back clamped at the episode start, as LeRobot's padded windows are) and padded chunks as
-`lerobot-train --policy.type=psg_jepa`, at a fraction of the cost. The policies it writes are ordinary checkpoints.
+With the encoder frozen its latents are fixed, so they are computed once for every frame and the head is trained on
+them (`lerobot_psg.policy.frozen_cache`: the same windows, padding, loss and presets as `lerobot-train
+--policy.type=psg_jepa`, at a fraction of the cost). The policies it writes are ordinary checkpoints.
 
     lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 --root=data/aloha_transfer_cube_96 \\
         --image_size=96 --cameras=top
@@ -32,17 +31,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-
-BIN = Path(sys.executable).parent
+from aloha_eval import lerobot_eval_aloha_fast
 
 
 def build_policy(args, meta, chunk_size: int):
@@ -55,87 +50,9 @@ def build_policy(args, meta, chunk_size: int):
     return make_policy(cfg, ds_meta=meta)  # what lerobot-train calls: features from the dataset, encoder loaded
 
 
-def episode_bounds(episode: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-    """First and last global frame index of each frame's episode (frames are in episode order)."""
-    starts = np.r_[0, np.flatnonzero(np.diff(episode)) + 1]
-    ends = np.r_[starts[1:], len(episode)] - 1
-    lengths = ends - starts + 1
-    return torch.as_tensor(np.repeat(starts, lengths)), torch.as_tensor(np.repeat(ends, lengths))
-
-
-def head_batch(cache, bounds, t: torch.Tensor, frame_gap: int, chunk_size: int):
-    """What lerobot-train feeds psg_jepa's head for frames t, from the cached latents: (earlier, current) latents
-    with the earlier frame clamped at the episode start, the state, the action chunk with its padding mask."""
-    latents, state, action = cache
-    first, last = bounds
-    earlier = torch.maximum(t - frame_gap, first[t])
-    future = t[:, None] + torch.arange(chunk_size)
-    is_pad = future > last[t][:, None]
-    future = torch.minimum(future, last[t][:, None])
-    return torch.cat([latents[earlier], latents[t]], dim=-1), state[t], action[future], is_pad
-
-
-@torch.no_grad()
-def cache_inputs(policy, preprocessor, table, repo_id: str, batch_size: int = 128):
-    """Frozen-encoder latents of every frame (N, D), plus the normalized state (N, S) and action (N, A)."""
-    from lerobot_psg.evaluation.dataset import iterate_images
-
-    (camera,) = policy.config.cameras  # the sweep covers the one-camera ALOHA setup
-    if camera != table.camera_key:
-        raise ValueError(f"policy camera {camera} != dataset camera {table.camera_key}")
-    encoder = policy.model.encoder.eval()
-    latents = []
-    for images in tqdm(iterate_images(table, repo_id, batch_size=batch_size), total=-(-len(table) // batch_size),
-                       desc="encoding frames", unit="batch"):
-        # The preprocessor leaves images as they are (VISUAL = IDENTITY); the encoder resizes and normalizes them.
-        latents.append(encoder(images.to(policy.config.device)).float())
-    state = torch.as_tensor(table.column("observation.state"), dtype=torch.float32)
-    action = torch.as_tensor(table.column("action"), dtype=torch.float32)
-    normalized = preprocessor({"observation.state": state, "action": action})  # LeRobot's own MEAN_STD step
-    return torch.cat(latents), normalized["observation.state"], normalized["action"]
-
-
-def train_head(policy, cache, episode: np.ndarray, steps: int, batch_size: int, seed: int) -> float:
-    from lerobot_psg.policy.modeling_psg_jepa import chunk_l1_loss
-
-    cfg = policy.config
-    bounds = episode_bounds(episode)
-    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
-    scheduler = cfg.get_scheduler_preset().build(optimizer, num_training_steps=steps)
-    params = [p for group in optimizer.param_groups for p in group["params"]]
-    generator = torch.Generator().manual_seed(seed)
-    policy.train()
-    losses = []
-    for _ in tqdm(range(steps), desc=f"chunk {cfg.chunk_size} seed {seed}", unit="step", leave=False):
-        t = torch.randint(len(episode), (batch_size,), generator=generator)
-        features, state, actions, is_pad = head_batch(cache, bounds, t, cfg.frame_gap, cfg.chunk_size)
-        loss = chunk_l1_loss(policy.model.decode(features, state if cfg.uses_proprio else None), actions, is_pad)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, cfg.optimizer_grad_clip_norm)
-        optimizer.step()
-        scheduler.step()
-        losses.append(loss.item())
-    return float(np.mean(losses[-max(1, steps // 20):]))
-
-
 def evaluate(checkpoint: Path, args, out: Path, env_seed: int) -> dict:
-    h, w = args.image_hw
-    cmd = [BIN / "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=aloha_fast",
-           "--env.task=AlohaTransferCube-v0", f"--env.observation_height={h}", f"--env.observation_width={w}",
-           "--env.cameras=top",
-           # lerobot-eval films the first 10 episodes; at the observation size that costs little
-           f"--env.visualization_height={h}", f"--env.visualization_width={w}",
-           f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_batch}",
-           f"--policy.device={args.device}", f"--seed={env_seed}", f"--output_dir={out}"]
-    with open(out.parent / f"{out.name}.log", "w") as log:
-        res = subprocess.run([str(c) for c in cmd], stdout=log, stderr=subprocess.STDOUT)
-    if res.returncode != 0:
-        raise SystemExit(f"lerobot-eval failed for {checkpoint}; see {out.parent / f'{out.name}.log'}")
-    info = json.loads((out / "eval_info.json").read_text())
-    (task,) = info["per_task"]
-    return {"success_rate": info["overall"]["pc_success"] / 100, "avg_max_reward": info["overall"]["avg_max_reward"],
-            "max_rewards": task["metrics"]["max_rewards"]}
+    return lerobot_eval_aloha_fast(checkpoint, out, args.image_hw, args.eval_episodes, env_seed,
+                                   batch_size=args.eval_batch, device=args.device)
 
 
 def summarize(results: list[dict]) -> dict:
@@ -216,6 +133,8 @@ def main() -> None:
     args.image_hw = tuple(meta.features[table.camera_key]["shape"][:2])
     chunk_sizes, seeds = parse_ints(args.chunk_sizes), parse_ints(args.seeds)
 
+    from lerobot_psg.policy.frozen_cache import cache_inputs, train_head
+
     cache_file = out / "inputs_cache.pt"  # reused by a rerun with the same encoder and dataset
     key = {"encoder": str(Path(args.encoder).resolve()), "dataset": str(Path(args.dataset_root).resolve())}
     cached = torch.load(cache_file) if cache_file.is_file() else None
@@ -237,7 +156,7 @@ def main() -> None:
             torch.manual_seed(seed)
             policy = build_policy(args, meta, chunk)
             t_train = time.time()
-            train_l1 = train_head(policy, cache, table.episode, args.steps, args.batch_size, seed)
+            train_l1 = train_head(policy, cache, args.steps, args.batch_size, seed)
             t_eval = time.time()
             ckpt = out / f"chunk{chunk}_seed{seed}" / "pretrained_model"
             preprocessor, postprocessor = make_pre_post_processors(policy.config, dataset_stats=meta.stats)

@@ -354,3 +354,50 @@ def test_baseline_world_model_checkpoints_load_the_same_way(variant, tmp_path):
 def test_error_bad_chunk_settings():
     with pytest.raises(PSGConfigError, match="n_action_steps"):
         make_config(chunk_size=4, n_action_steps=8)
+
+
+# --- inputs beyond the CLS latent: patch readout, true state ---------------------------------------------------
+def test_patch_readout_reads_where_things_are_and_keeps_the_latent():
+    policy = PSGJEPAPolicy(make_config(visual_readout="patches", readout_queries=3, readout_value_dim=4))
+    assert policy.predict_action_chunk(frames(batch=3)).shape == (3, 8, A)
+    # The readout's coordinates are a soft-argmax: a query that attends to one patch returns that patch's place.
+    pool = policy.model.readout
+    rows, cols = policy.model.encoder.patch_grid
+    patches = torch.zeros(1, rows * cols, pool.norm.normalized_shape[0])
+    with torch.no_grad():
+        pool.key.weight.copy_(torch.eye(pool.key.in_features))
+        pool.key.bias.zero_()
+        pool.position.zero_()
+        pool.position[rows * cols - 1] = 1e4 * pool.queries[0] / pool.queries[0].norm()  # bottom-right patch
+    where = pool(patches).view(1, 3, -1)[0, 0, -2:]
+    assert torch.allclose(where, torch.tensor([1.0, 1.0]), atol=1e-3)
+    # The world model's latent is one part of the features, unchanged.
+    images = [torch.rand(2, 2, 3, H, W)]
+    tokens = policy.model.encode(images)
+    assert torch.allclose(policy.model.encoder.latent(tokens)[:, 0], policy.model.encoder(images[0]), atol=1e-5)
+
+
+def test_a_state_only_policy_has_no_encoder_and_needs_its_inputs():
+    inputs, outputs = features()
+    inputs["observation.environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(7,))
+    cfg = PSGJEPAConfig(input_features=inputs, output_features=outputs, device="cpu", camera_keys=[],
+                        use_env_state=True, head_hidden_dim=32)
+    policy = PSGJEPAPolicy(cfg)
+    assert policy.model.encoder is None
+    obs = {"observation.state": torch.randn(2, S), "observation.environment_state": torch.randn(2, 7)}
+    assert policy.select_action(obs).shape == (2, A)
+    with pytest.raises(ValueError, match="include_env_state"):
+        policy.predict_action_chunk({"observation.state": torch.randn(2, S)})
+    cfg = PSGJEPAConfig(input_features=inputs, output_features=outputs, device="cpu", camera_keys=[],
+                        use_proprio=False)
+    with pytest.raises(ValueError, match="no input"):
+        PSGJEPAPolicy(cfg)
+    inputs.pop("observation.environment_state")
+    with pytest.raises(ValueError, match="use_env_state=false"):
+        PSGJEPAPolicy(PSGJEPAConfig(input_features=inputs, output_features=outputs, device="cpu",
+                                    use_env_state=True))
+
+
+def test_an_unknown_visual_readout_is_refused():
+    with pytest.raises(PSGConfigError, match="patches"):
+        make_config(visual_readout="spatial")

@@ -12,7 +12,7 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.pretrain.configuration_psg_world_model import (
@@ -27,6 +27,7 @@ from lerobot_psg.world_model.config import IMAGENET_MEAN, IMAGENET_STD, SIZE_PRE
 # it they come from `model_size`'s preset.
 ENCODER_GEOMETRY_FIELDS = ("image_size", "patch_size", "embed_dim", "encoder_depth", "encoder_heads",
                            "projector_hidden")
+VISUAL_READOUTS = ("cls", "patches")
 DEFAULT_FRAME_GAP = 5  # the world model's default frameskip, used when there is no checkpoint to read it from
 
 
@@ -51,7 +52,14 @@ class PSGJEPAConfig(PreTrainedConfig):
             encoder, `optimizer_lr` for a fresh one.
         frame_gap: env steps between the two frames of a camera. None: the loaded world model's frameskip (the
             step its latents were trained to predict across), or 5 without a checkpoint.
-        camera_keys: cameras fed to the encoder. None: every camera of the dataset.
+        camera_keys: cameras fed to the encoder. None: every camera of the dataset; []: none (a policy on state
+            only, e.g. the true-state ceiling with use_env_state).
+        visual_readout: what of the encoder the head reads per frame. "cls": the world model's latent z (the
+            projected CLS token). "patches": z plus a spatial attention readout of the ViT's patch tokens
+            (`readout_queries` learned queries, each giving a value and the image position it attends to); the
+            world model's latent is unchanged, only the policy reads more of the encoder.
+        use_env_state: also feed `observation.environment_state` (object poses; LeRobot's key) through its own
+            projector. The env must report it (aloha_fast: --env.include_env_state=true).
         allow_encoder_camera_mismatch: use an encoder pretrained on a camera that this policy does not see.
         chunk_size / n_action_steps: actions predicted per query / executed open-loop before the next query.
     """
@@ -78,6 +86,10 @@ class PSGJEPAConfig(PreTrainedConfig):
     frame_gap: int | None = None
     use_proprio: bool = True
     proprio_hidden_dim: int = 256
+    use_env_state: bool = False
+    visual_readout: str = "cls"
+    readout_queries: int = 16
+    readout_value_dim: int = 64
     condition_on_task: bool = False
     task_names: list[str] | None = None  # filled from the dataset's task list when condition_on_task
     task_embed_dim: int = 64
@@ -124,6 +136,9 @@ class PSGJEPAConfig(PreTrainedConfig):
             raise PSGConfigError(
                 f"n_action_steps ({self.n_action_steps}) must be between 1 and chunk_size ({self.chunk_size}): the "
                 "policy executes at most one predicted chunk per query.")
+        if self.visual_readout not in VISUAL_READOUTS:
+            raise PSGConfigError(f"Unknown visual_readout {self.visual_readout!r}. Choose one of: "
+                                 f"{', '.join(VISUAL_READOUTS)}")
         if self.n_obs_steps != 1:
             raise PSGConfigError("psg_jepa sets its observation window with frame_gap; leave n_obs_steps at 1")
 
@@ -175,8 +190,22 @@ class PSGJEPAConfig(PreTrainedConfig):
     def uses_proprio(self) -> bool:
         return self.use_proprio and self.robot_state_feature is not None
 
+    @property
+    def uses_env_state(self) -> bool:
+        return self.use_env_state and self.env_state_feature is not None
+
     def validate_features(self) -> None:
         available = sorted(k for k, f in self.input_features.items() if f.type is FeatureType.VISUAL)
+        if self.use_env_state and self.env_state_feature is None:
+            raise ValueError(f"--policy.use_env_state=true needs '{OBS_ENV_STATE}' in the dataset, which has none. "
+                             "Record it (lerobot-psg-record writes it for ALOHA), or pass --policy.use_env_state=false.")
+        if self.camera_keys is not None and not self.camera_keys:
+            if not (self.uses_proprio or self.uses_env_state):
+                raise ValueError("--policy.camera_keys=[] leaves the policy no input: keep a camera, or use "
+                                 "observation.state / observation.environment_state (--policy.use_env_state=true)")
+            if self.action_feature is None:
+                raise ValueError(f"psg_jepa needs an '{ACTION}' feature in the dataset")
+            return
         if not available:
             raise ValueError("psg_jepa needs at least one camera: the dataset has no observation.images.* feature")
         missing = [k for k in self.cameras if k not in available]
@@ -194,5 +223,5 @@ class PSGJEPAConfig(PreTrainedConfig):
             raise ValueError(f"psg_jepa needs an '{ACTION}' feature in the dataset")
 
     @property
-    def image_channels(self) -> int:
-        return self.input_features[self.cameras[0]].shape[0]
+    def image_channels(self) -> int | None:
+        return self.input_features[self.cameras[0]].shape[0] if self.cameras else None

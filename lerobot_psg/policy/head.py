@@ -49,3 +49,38 @@ class ProprioProjector(nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return self.net(state)
+
+
+class SpatialAttentionPool(nn.Module):
+    """Patch tokens -> `num_queries` attention readouts, each with the image position it attends to.
+
+    Each learned query scores every patch (keys: the normalized token plus a learned position embedding) and reads
+    out a softmax-weighted value and the weighted mean of the patches' (x, y) grid coordinates in [-1, 1]. The
+    coordinates are a spatial soft-argmax: they locate a small object (the ALOHA cube is one or two pixels of the
+    encoder's input) more finely than the patch grid, which a CLS latent averaged over the image cannot."""
+
+    def __init__(self, dim: int, grid: tuple[int, int], num_queries: int = 16, value_dim: int = 64):
+        super().__init__()
+        rows, cols = grid
+        self.num_queries, self.value_dim = num_queries, value_dim
+        self.norm = nn.LayerNorm(dim)
+        self.position = nn.Parameter(torch.zeros(rows * cols, dim))
+        nn.init.trunc_normal_(self.position, std=0.02)
+        self.queries = nn.Parameter(torch.randn(num_queries, dim) * dim ** -0.5)
+        self.key = nn.Linear(dim, dim)
+        self.value = nn.Linear(dim, value_dim)
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, rows), torch.linspace(-1, 1, cols), indexing="ij")
+        self.register_buffer("coords", torch.stack([xs, ys], dim=-1).view(rows * cols, 2), persistent=False)
+
+    @property
+    def out_dim(self) -> int:
+        return self.num_queries * (self.value_dim + 2)
+
+    def forward(self, patches: torch.Tensor) -> torch.Tensor:
+        """(B, P, dim) patch tokens (no CLS) -> (B, num_queries * (value_dim + 2))."""
+        x = self.norm(patches)
+        keys = self.key(x + self.position)
+        weights = torch.softmax(torch.einsum("qd,bpd->bqp", self.queries, keys) * keys.shape[-1] ** -0.5, dim=-1)
+        values = torch.einsum("bqp,bpv->bqv", weights, self.value(x))
+        where = torch.einsum("bqp,pc->bqc", weights, self.coords)
+        return torch.cat([values, where], dim=-1).flatten(1)

@@ -17,12 +17,12 @@ from torch import Tensor, nn
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import log_model_loading_keys
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from lerobot.utils.device_utils import resolve_safetensors_device
 
 from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.policy.configuration_psg_jepa import ENCODER_GEOMETRY_FIELDS, PSGJEPAConfig
-from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector
+from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector, SpatialAttentionPool
 from lerobot_psg.world_model.config import WorldModelConfig
 from lerobot_psg.world_model.encoder import ImageEncoder
 
@@ -50,7 +50,9 @@ class PSGJEPAPolicy(PreTrainedPolicy):
                 config.task_names = [str(t) for t in dataset_meta.tasks.index]
 
         pretrained_encoder = None
-        if config.encoder_path is not None and load_encoder_weights:
+        if not config.cameras:
+            pass  # a state-only policy has no encoder to load
+        elif config.encoder_path is not None and load_encoder_weights:
             pretrained_encoder = _load_pretrained_encoder(config)
         elif config.embed_dim is None:
             raise ValueError(
@@ -61,7 +63,7 @@ class PSGJEPAPolicy(PreTrainedPolicy):
         self.model = PSGJEPA(config)
         if pretrained_encoder is not None:
             self.model.encoder.load_state_dict(pretrained_encoder.state_dict(), strict=True)
-        if config.freeze_encoder:
+        if config.freeze_encoder and self.model.encoder is not None:
             self.model.encoder.requires_grad_(False)
         self.reset()
 
@@ -97,7 +99,7 @@ class PSGJEPAPolicy(PreTrainedPolicy):
 
     def train(self, mode: bool = True):
         super().train(mode)
-        if self.config.freeze_encoder:
+        if self.config.freeze_encoder and self.model.encoder is not None:
             # A frozen encoder also keeps its BatchNorm statistics: they are part of what was pretrained.
             self.model.encoder.eval()
         return self
@@ -152,6 +154,7 @@ class PSGJEPAPolicy(PreTrainedPolicy):
             history.append(frame)
 
     def _model_inputs(self, batch: dict[str, Tensor]):
+        """LeRobot batch -> (images per camera, state, env_state, task ids), what `PSGJEPA.forward` takes."""
         cfg = self.config
         _check_cameras_present(cfg, batch)
         images = []
@@ -163,19 +166,17 @@ class PSGJEPAPolicy(PreTrainedPolicy):
                 raise ValueError(f"{key}: expected (B, C, H, W) or (B, 2, C, H, W) (earlier, current frame), got "
                                  f"{tuple(x.shape)}")
             images.append(x)
-        state = None
-        if cfg.uses_proprio:
-            if OBS_STATE not in batch:
-                raise ValueError(f"this policy was trained with '{OBS_STATE}' (use_proprio=true) but the "
-                                 f"observation has no such key (got {sorted(batch)}). Use an env that reports the "
-                                 "robot state (for gym-aloha: obs_type=pixels_agent_pos).")
-            state = batch[OBS_STATE]
-            if state.ndim == 3:  # (B, 2, S) from the dataset's two-frame window: the current state
-                state = state[:, -1]
+        state = _current(batch, OBS_STATE, "use_proprio=true",
+                         "Use an env that reports the robot state (for gym-aloha: obs_type=pixels_agent_pos).") \
+            if cfg.uses_proprio else None
+        env_state = _current(batch, OBS_ENV_STATE, "use_env_state=true",
+                             "Use an env that reports the object poses (aloha_fast: --env.include_env_state=true).") \
+            if cfg.uses_env_state else None
         task_ids = None
         if cfg.condition_on_task:
-            task_ids = self._task_ids(batch.get("task"), images[0].shape[0], images[0].device)
-        return images, state, task_ids
+            first = next(x for x in (*images, state, env_state) if x is not None)
+            task_ids = self._task_ids(batch.get("task"), first.shape[0], first.device)
+        return images, state, env_state, task_ids
 
     def _task_ids(self, tasks, batch_size: int, device) -> Tensor:
         names = self.config.task_names or []
@@ -190,21 +191,31 @@ class PSGJEPAPolicy(PreTrainedPolicy):
 
 
 class PSGJEPA(nn.Module):
-    """Encoder over (earlier, current) frames of each camera, [+ proprio, + task] -> action chunk."""
+    """Encoder over (earlier, current) frames of each camera, [+ proprio, + env state, + task] -> action chunk."""
 
     def __init__(self, config: PSGJEPAConfig):
         super().__init__()
         self.config = config
-        self.encoder = ImageEncoder(WorldModelConfig(
-            **{name: getattr(config, name) for name in ENCODER_GEOMETRY_FIELDS},
-            in_channels=config.image_channels,
-            image_mean=tuple(config.image_mean), image_std=tuple(config.image_std),
-        ))
-        in_dim = len(config.cameras) * 2 * self.encoder.latent_dim
-        self.proprio_projector = None
+        self.encoder = self.readout = None
+        in_dim = 0
+        if config.cameras:
+            self.encoder = ImageEncoder(WorldModelConfig(
+                **{name: getattr(config, name) for name in ENCODER_GEOMETRY_FIELDS},
+                in_channels=config.image_channels,
+                image_mean=tuple(config.image_mean), image_std=tuple(config.image_std),
+            ))
+            per_frame = self.encoder.latent_dim
+            if config.visual_readout == "patches":
+                self.readout = SpatialAttentionPool(config.embed_dim, self.encoder.patch_grid,
+                                                    config.readout_queries, config.readout_value_dim)
+                per_frame += self.readout.out_dim
+            in_dim += len(config.cameras) * 2 * per_frame
+        self.proprio_projector = self.env_state_projector = None
         if config.uses_proprio:
-            state_dim = config.robot_state_feature.shape[0]
-            self.proprio_projector = ProprioProjector(state_dim, config.proprio_hidden_dim)
+            self.proprio_projector = ProprioProjector(config.robot_state_feature.shape[0], config.proprio_hidden_dim)
+            in_dim += config.proprio_hidden_dim
+        if config.uses_env_state:
+            self.env_state_projector = ProprioProjector(config.env_state_feature.shape[0], config.proprio_hidden_dim)
             in_dim += config.proprio_hidden_dim
         self.task_embedding = None
         if config.condition_on_task:
@@ -216,24 +227,40 @@ class PSGJEPA(nn.Module):
         self.head = ActionChunkHead(in_dim, config.chunk_size, config.action_feature.shape[0],
                                     config.head_hidden_dim, config.head_num_blocks, config.head_dropout)
 
-    def encode(self, images: list[Tensor]) -> Tensor:
-        """List over cameras of (B, 2, C, H, W) -> (B, cameras * 2 * D)."""
+    def encode(self, images: list[Tensor]) -> Tensor | None:
+        """List over cameras of (B, 2, C, H, W) -> what the encoder contributes, before anything trainable of the
+        policy: (B, cameras, 2, D) latents ("cls") or (B, cameras, 2, 1 + P, embed_dim) ViT tokens ("patches").
+        None without cameras. With a frozen encoder this is fixed per frame, so it can be computed once and reused
+        (`lerobot_psg.policy.frozen_cache`)."""
+        if self.encoder is None:
+            return None
         frozen = self.config.freeze_encoder
         with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
             # One call per camera: cameras may differ in resolution; the encoder resizes each itself.
-            latents = [self.encoder(x).flatten(1) for x in images]
-        return torch.cat(latents, dim=-1)
+            fn = self.encoder.tokens if self.readout is not None else self.encoder
+            return torch.stack([fn(x) for x in images], dim=1)
 
-    def forward(self, images: list[Tensor], state: Tensor | None = None, task_ids: Tensor | None = None) -> Tensor:
-        return self.decode(self.encode(images), state, task_ids)
+    def forward(self, images: list[Tensor], state: Tensor | None = None, env_state: Tensor | None = None,
+                task_ids: Tensor | None = None) -> Tensor:
+        return self.decode(self.encode(images), state, env_state, task_ids)
 
-    def decode(self, latents: Tensor, state: Tensor | None = None, task_ids: Tensor | None = None) -> Tensor:
-        """(B, cameras * 2 * D) latents from `encode` [+ state, task ids] -> (B, chunk_size, action_dim). Separate
-        from `forward` so that the latents of a frozen encoder can be computed once and reused
-        (benchmarks/chunk_size_sweep.py)."""
-        features = [latents]
+    def decode(self, visual: Tensor | None, state: Tensor | None = None, env_state: Tensor | None = None,
+               task_ids: Tensor | None = None) -> Tensor:
+        """`encode`'s output [+ state, env state, task ids] -> (B, chunk_size, action_dim)."""
+        features = []
+        if visual is not None:
+            if self.readout is None:
+                features.append(visual.flatten(1))
+            else:
+                with torch.set_grad_enabled(torch.is_grad_enabled() and not self.config.freeze_encoder):
+                    features.append(self.encoder.latent(visual).flatten(1))
+                patches = visual[..., 1:, :]
+                pooled = self.readout(patches.flatten(0, -3))
+                features.append(pooled.view(visual.shape[0], -1))
         if self.proprio_projector is not None:
             features.append(self.proprio_projector(state))
+        if self.env_state_projector is not None:
+            features.append(self.env_state_projector(env_state))
         if self.task_embedding is not None:
             features.append(self.task_embedding(task_ids))
         return self.head(torch.cat(features, dim=-1))
@@ -250,6 +277,15 @@ def chunk_l1_loss(actions_hat: Tensor, actions: Tensor, action_is_pad: Tensor | 
 
 
 # --- checks with actionable errors ---------------------------------------------------------------------------
+def _current(batch: dict[str, Tensor], key: str, flag: str, fix: str) -> Tensor:
+    """The current value of a vector observation; (B, 2, S) from the dataset's two-frame window -> (B, S)."""
+    if key not in batch:
+        raise ValueError(f"this policy was trained with '{key}' ({flag}) but the observation has no such key (got "
+                         f"{sorted(batch)}). {fix}")
+    x = batch[key]
+    return x[:, -1] if x.ndim == 3 else x
+
+
 def _check_cameras_present(config: PSGJEPAConfig, batch: dict) -> None:
     missing = [k for k in config.cameras if k not in batch]
     if missing:
@@ -263,7 +299,8 @@ def _check_cameras_present(config: PSGJEPAConfig, batch: dict) -> None:
 
 def _check_dataset_has_features(config: PSGJEPAConfig, dataset_meta) -> None:
     """The config may come from a file or an earlier checkpoint; its declared inputs must exist in the dataset."""
-    needed = list(config.cameras) + ([OBS_STATE] if config.uses_proprio else []) + [ACTION]
+    needed = (list(config.cameras) + ([OBS_STATE] if config.uses_proprio else [])
+              + ([OBS_ENV_STATE] if config.uses_env_state else []) + [ACTION])
     missing = [k for k in needed if k not in dataset_meta.features]
     if missing:
         raise ValueError(

@@ -19,9 +19,10 @@ def encoder_normalization_mapping() -> dict[str, NormalizationMode]:
     """LeRobot normalization for anything that feeds the encoder (the pretraining stage and the psg_jepa policy alike).
 
     The encoder resizes and normalizes images with its own saved statistics, so LeRobot passes them through as
-    [0, 1]; ImageNet or dataset statistics here would normalize twice. State and action are z-scored."""
+    [0, 1]; ImageNet or dataset statistics here would normalize twice. State, environment state (object poses)
+    and action are z-scored."""
     return {"VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.MEAN_STD,
-            "ACTION": NormalizationMode.MEAN_STD}
+            "ENV": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD}
 
 
 def adamw_preset(cfg) -> AdamWConfig:

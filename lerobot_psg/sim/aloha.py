@@ -6,6 +6,8 @@ the cameras asked for, at the size asked for, optionally with "cheap shading" (n
 
 Observations follow gym_aloha's ``pixels_agent_pos`` layout: ``{"pixels": {cam: HxWx3 uint8}, "agent_pos": (14,)}``,
 so LeRobot's ``preprocess_observation`` maps them to ``observation.images.<cam>`` / ``observation.state``. With
+``include_env_state=True`` the object pose(s) are added as ``environment_state`` (LeRobot maps it to
+``observation.environment_state``; it is always in ``info["env_state"]``). With
 ``include_proprio=True`` the extra proprioception (see :func:`proprio_extra`) is added as top-level keys, which
 LeRobot passes through as ``observation.<key>``. It is always in ``info["proprio"]``.
 
@@ -145,6 +147,7 @@ class FastAlohaEnv(gym.Env):
         cheap_shading: bool = True,
         include_proprio: bool = False,
         visualization_size: int | Sequence[int] | None = (240, 320),
+        include_env_state: bool = False,
     ):
         super().__init__()
         if task not in ALOHA_TASKS:
@@ -163,6 +166,7 @@ class FastAlohaEnv(gym.Env):
         self.visualization_hw = image_hw(visualization_size) if visualization_size else self.image_hw
         self.cheap_shading = cheap_shading
         self.include_proprio = include_proprio
+        self.include_env_state = include_env_state
         self._env = make_joint_physics(task)
         if cheap_shading:
             apply_cheap_shading(self._env.physics)
@@ -180,6 +184,9 @@ class FastAlohaEnv(gym.Env):
         if include_proprio:
             for k, shp in PROPRIO_SHAPES.items():
                 obs_spaces[k] = spaces.Box(-1000.0, 1000.0, shape=shp, dtype=np.float32)
+        if include_env_state:
+            n = len(ENV_SPECS[f"aloha_{task}"].env_state_names)
+            obs_spaces["environment_state"] = spaces.Box(-1000.0, 1000.0, shape=(n,), dtype=np.float32)
         self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(low=-1, high=1, shape=(14,), dtype=np.float32)
         self._last_raw = None
@@ -205,6 +212,8 @@ class FastAlohaEnv(gym.Env):
                 obs["pixels"] = images
         if self.include_proprio:
             obs.update(proprio_extra(self.physics))
+        if self.include_env_state:
+            obs["environment_state"] = raw["env_state"].astype(np.float32)
         return obs
 
     def reset(self, seed: int | None = None, options=None):
@@ -214,7 +223,8 @@ class FastAlohaEnv(gym.Env):
             pose = object_pose(self.task, seed)
         aloha_sim.BOX_POSE[0] = np.asarray(pose)  # read by the stock task's initialize_episode
         ts = self._env.reset()
-        info = {"is_success": False, "proprio": proprio_extra(self.physics)}
+        info = {"is_success": False, "proprio": proprio_extra(self.physics),
+                "env_state": ts.observation["env_state"].astype(np.float32)}
         return self._format_obs(ts.observation), info
 
     def step(self, action):
@@ -223,7 +233,8 @@ class FastAlohaEnv(gym.Env):
         ts = self._env.step(action)
         reward = ts.reward
         terminated = is_success = bool(reward == 4)
-        info = {"is_success": is_success, "proprio": proprio_extra(self.physics)}
+        info = {"is_success": is_success, "proprio": proprio_extra(self.physics),
+                "env_state": ts.observation["env_state"].astype(np.float32)}
         return self._format_obs(ts.observation), reward, terminated, False, info
 
     def close(self):

@@ -15,6 +15,7 @@ import gymnasium as gym
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
+from lerobot_psg.sim.features import ENV_SPECS, ENV_STATE_KEY
 from lerobot_psg.sim.registration import ALOHA_GYM_TASKS, GYM_NAMESPACE, OGBENCH_GYM_TASK, register_gym_envs
 
 _ALOHA_PROPRIO = {"joint_vel": 14, "ee_pos": 6, "ee_rot6d": 12, "gripper": 2, "gripper_vel": 2}
@@ -42,6 +43,8 @@ class AlohaFastEnvConfig(EnvConfig):
     cheap_shading: bool = True
     # Also return joint_vel, ee_pos, ee_rot6d, gripper, gripper_vel (LeRobot maps them to observation.<key>).
     include_proprio: bool = False
+    # Also return the object pose(s) as observation.environment_state (for policies trained on true state).
+    include_env_state: bool = False
     visualization_height: int = 240
     visualization_width: int = 320
     features: dict[str, PolicyFeature] = field(
@@ -66,6 +69,10 @@ class AlohaFastEnvConfig(EnvConfig):
             for k, n in _ALOHA_PROPRIO.items():
                 self.features[k] = PolicyFeature(type=FeatureType.STATE, shape=(n,))
                 self.features_map[k] = f"observation.{k}"
+        if self.include_env_state:
+            n = len(ENV_SPECS[f"aloha_{ALOHA_GYM_TASKS[self.task]}"].env_state_names)
+            self.features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(n,))
+            self.features_map["environment_state"] = ENV_STATE_KEY
 
     @property
     def image_hw(self) -> tuple[int, int]:
@@ -89,6 +96,7 @@ class AlohaFastEnvConfig(EnvConfig):
             "image_size": self.image_hw,
             "cheap_shading": self.cheap_shading,
             "include_proprio": self.include_proprio,
+            "include_env_state": self.include_env_state,
             "visualization_size": (self.visualization_height, self.visualization_width),
         }
 

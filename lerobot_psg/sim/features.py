@@ -12,6 +12,8 @@ ALOHA_STATE_NAMES = [f"{side}_arm_{j}" for side in ("left", "right") for j in _A
 ALOHA_ARM_JOINT_IDX = [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12]
 ALOHA_CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
 
+ENV_STATE_KEY = "observation.environment_state"  # LeRobot's OBS_ENV_STATE
+
 OGBENCH_JOINTS = [
     "shoulder_pan",
     "shoulder_lift",
@@ -47,10 +49,17 @@ class EnvSpec:
     cameras: tuple[str, ...]
     episode_length: int  # default recorded length
     joint_indices: list[int] = field(default_factory=list)
+    # Object pose(s) written as observation.environment_state (LeRobot's key for what is not the robot).
+    env_state_names: list[str] = field(default_factory=list)
 
 
 def _xyz(prefix):
     return [f"{prefix}_{a}" for a in "xyz"]
+
+
+def _pose(prefix):
+    """A free joint's qpos: position xyz, then orientation quaternion wxyz."""
+    return _xyz(prefix) + [f"{prefix}_q{a}" for a in "wxyz"]
 
 
 _ALOHA_EXTRA = {
@@ -74,6 +83,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
         cameras=ALOHA_CAMERAS,
         episode_length=300,
         joint_indices=ALOHA_ARM_JOINT_IDX,
+        env_state_names=_pose("cube"),
     ),
     "aloha_insertion": EnvSpec(
         name="aloha_insertion",
@@ -87,6 +97,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
         cameras=ALOHA_CAMERAS,
         episode_length=300,
         joint_indices=ALOHA_ARM_JOINT_IDX,
+        env_state_names=_pose("peg") + _pose("socket"),
     ),
     "ogbench_cube": EnvSpec(
         name="ogbench_cube",
@@ -203,5 +214,8 @@ def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ..
     feats["observation.state"] = {"dtype": "float32", "shape": (len(spec.state_names),), "names": spec.state_names}
     for key, names in spec.extra.items():
         feats[f"observation.{key}"] = {"dtype": "float32", "shape": (len(names),), "names": names}
+    if spec.env_state_names:
+        feats[ENV_STATE_KEY] = {"dtype": "float32", "shape": (len(spec.env_state_names),),
+                                "names": spec.env_state_names}
     feats["action"] = {"dtype": "float32", "shape": (len(spec.action_names),), "names": spec.action_names}
     return feats

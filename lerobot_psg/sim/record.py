@@ -191,6 +191,9 @@ def record_dataset(
         "errors": {str(k): v for k, v in errors.items()},
         "image_hw": list(image_hw),
         "cameras": list(cameras),
+        # What consumers would otherwise be told by hand (psg_world_model reads these as its defaults).
+        "default_camera": f"observation.images.{cameras[0]}",
+        "joint_indices": list(spec.joint_indices),
         "cheap_shading": cheap_shading,
         "episode_length": length,
         "randomize": randomize,

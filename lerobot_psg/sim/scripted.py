@@ -221,13 +221,14 @@ def record_episode(
     params = ExpertParams.randomized(np.random.default_rng(seed)) if randomize else ExpertParams()
     actions, _, _ = ee_pass(task, seed, episode_length, params, env=ee)
     cols: dict[str, list] = {f"observation.images.{c}": [] for c in cameras}
-    cols.update({"observation.state": [], "action": []})
+    cols.update({"observation.state": [], "observation.environment_state": [], "action": []})
     cols.update({f"observation.{k}": [] for k in A.PROPRIO_SHAPES})
 
     def on_frame(obs, info, a):
         for c in cameras:
             cols[f"observation.images.{c}"].append(obs["pixels"][c])
         cols["observation.state"].append(obs["agent_pos"].astype(np.float32))
+        cols["observation.environment_state"].append(info["env_state"])
         cols["action"].append(np.asarray(a, dtype=np.float32))
         for k, v in info["proprio"].items():
             cols[f"observation.{k}"].append(v)

@@ -68,6 +68,28 @@ class ImageEncoder(nn.Module):
                               align_corners=False)
         return (x - self.image_mean) / self.image_std
 
+    @property
+    def num_patches(self) -> int:
+        return self.vit.patch_embed.num_patches
+
+    @property
+    def patch_grid(self) -> tuple[int, int]:
+        return tuple(self.vit.patch_embed.grid_size)
+
+    def tokens(self, images: torch.Tensor) -> torch.Tensor:
+        """The ViT's last-block tokens after its final LayerNorm: (B, C, H, W) -> (B, 1 + P, embed_dim), CLS first,
+        then the patches in row-major order; (B, T, C, H, W) -> (B, T, 1 + P, embed_dim). `latent(tokens)` is
+        `forward(images)`. A policy may read the patches for where things are, which the CLS latent blurs."""
+        if images.ndim == 5:
+            b, t = images.shape[:2]
+            out = self.tokens(images.flatten(0, 1))
+            return out.view(b, t, *out.shape[1:])
+        return self.vit.forward_features(self.preprocess(images))
+
+    def latent(self, tokens: torch.Tensor) -> torch.Tensor:
+        """(..., 1 + P, embed_dim) tokens -> (..., D) latent z: the projected CLS token."""
+        return self.projector(tokens[..., 0, :])
+
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) -> (B, D) or (B, T, C, H, W) -> (B, T, D)."""
         if images.ndim == 5:

@@ -1,0 +1,32 @@
+"""`lerobot-eval` of a saved policy checkpoint on aloha_fast, as the benchmarks run it (one home for the command)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+
+
+def lerobot_eval_aloha_fast(checkpoint: Path, out: Path, image_hw: tuple[int, int], n_episodes: int, seed: int,
+                            cameras: str = "top", batch_size: int = 1, device: str = "cpu",
+                            task: str = "AlohaTransferCube-v0", extra: list[str] = ()) -> dict:
+    """Run lerobot-eval (log beside `out`) and return success rate, mean max reward and per-episode max rewards."""
+    h, w = image_hw
+    cmd = [BIN / "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=aloha_fast", f"--env.task={task}",
+           f"--env.observation_height={h}", f"--env.observation_width={w}", f"--env.cameras={cameras}",
+           # lerobot-eval films the first 10 episodes; at the observation size that costs little
+           f"--env.visualization_height={h}", f"--env.visualization_width={w}",
+           f"--eval.n_episodes={n_episodes}", f"--eval.batch_size={batch_size}", f"--policy.device={device}",
+           f"--seed={seed}", f"--output_dir={out}", *extra]
+    log_path = out.parent / f"{out.name}.log"
+    with open(log_path, "w") as log:
+        res = subprocess.run([str(c) for c in cmd], stdout=log, stderr=subprocess.STDOUT)
+    if res.returncode != 0:
+        raise SystemExit(f"lerobot-eval failed for {checkpoint}; see {log_path}")
+    info = json.loads((out / "eval_info.json").read_text())
+    (per_task,) = info["per_task"]
+    return {"success_rate": info["overall"]["pc_success"] / 100, "avg_max_reward": info["overall"]["avg_max_reward"],
+            "max_rewards": per_task["metrics"]["max_rewards"]}

@@ -1,0 +1,142 @@
+"""Train psg_jepa's head on inputs computed once per frame, for a frozen encoder.
+
+With `freeze_encoder=true` and no image augmentation, what the encoder contributes for a frame never changes
+(`PSGJEPA.encode`: its latent, or its ViT tokens for `visual_readout="patches"`). Encoding every frame once and
+training only what comes after (`PSGJEPA.decode`: readout, projectors, head) on those cached inputs is the same
+optimization as `lerobot-train --policy.type=psg_jepa --policy.freeze_encoder=true` (same windows, padding, loss,
+optimizer and schedule presets) at a fraction of the cost: no video decoding and no ViT forward per step.
+`tests/test_frozen_cache.py` checks that its batches equal lerobot-train's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+
+from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy, chunk_l1_loss
+
+
+@dataclass
+class CachedInputs:
+    """Every frame of the selected episodes, in dataset order: the encoder's output per camera (N, cameras, ...)
+    or None, the normalized state / env state / action, and each frame's episode index."""
+
+    visual: Tensor | None
+    state: Tensor | None
+    env_state: Tensor | None
+    action: Tensor
+    episode: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.action)
+
+
+def episode_bounds(episode: np.ndarray) -> tuple[Tensor, Tensor]:
+    """First and last position of each frame's episode (frames are in episode order)."""
+    starts = np.r_[0, np.flatnonzero(np.diff(episode)) + 1]
+    ends = np.r_[starts[1:], len(episode)] - 1
+    lengths = ends - starts + 1
+    return torch.as_tensor(np.repeat(starts, lengths)), torch.as_tensor(np.repeat(ends, lengths))
+
+
+@torch.no_grad()
+def cache_inputs(policy: PSGJEPAPolicy, preprocessor, table, repo_id: str, batch_size: int = 128,
+                 visual_dtype: torch.dtype = torch.float32, progress: bool = True) -> CachedInputs:
+    """Everything the policy's trainable part reads, for every frame of `table` (an `evaluation.dataset.FrameTable`).
+    `visual_dtype=torch.float16` halves the memory of cached ViT tokens."""
+    visual = encode_frames(policy, table, repo_id, batch_size, visual_dtype, progress)
+    return CachedInputs(visual=visual, **normalized_columns(policy, preprocessor, table))
+
+
+@torch.no_grad()
+def encode_frames(policy: PSGJEPAPolicy, table, repo_id: str, batch_size: int = 128,
+                  visual_dtype: torch.dtype = torch.float32, progress: bool = True) -> Tensor | None:
+    """`PSGJEPA.encode` of every frame, for each of the policy's cameras: (N, cameras, ...); None without cameras."""
+    from lerobot_psg.evaluation.dataset import iterate_images
+
+    cfg = policy.config
+    if not cfg.cameras:
+        return None
+    if not cfg.freeze_encoder:
+        raise ValueError("cached encoder inputs are only valid for a frozen encoder (--policy.freeze_encoder=true)")
+    policy.eval()
+    per_camera = []
+    for camera in cfg.cameras:
+        chunks = []
+        batches = iterate_images(replace(table, camera_key=camera), repo_id, batch_size=batch_size)
+        for images in tqdm(batches, total=-(-len(table) // batch_size), desc=f"encoding {camera}", unit="batch",
+                           disable=not progress):
+            # One frame per call: (B, 1 camera, 1 frame, ...). The preprocessor leaves images as they are
+            # (VISUAL = IDENTITY); the encoder resizes and normalizes them itself.
+            out = policy.model.encode([images.to(cfg.device)[:, None]])
+            chunks.append(out[:, 0, 0].to("cpu", visual_dtype))
+        per_camera.append(torch.cat(chunks))
+    return torch.stack(per_camera, dim=1)
+
+
+def normalized_columns(policy: PSGJEPAPolicy, preprocessor, table) -> dict:
+    """The state, env state (each only if the policy reads it) and action of every frame, normalized by the
+    policy's preprocessor (LeRobot's own normalization step, with the dataset's statistics)."""
+    cfg = policy.config
+    columns = {ACTION: torch.as_tensor(table.column(ACTION), dtype=torch.float32)}
+    if cfg.uses_proprio:
+        columns[OBS_STATE] = torch.as_tensor(table.column(OBS_STATE), dtype=torch.float32)
+    if cfg.uses_env_state:
+        columns[OBS_ENV_STATE] = torch.as_tensor(table.column(OBS_ENV_STATE), dtype=torch.float32)
+    normalized = preprocessor(columns)
+    return {"state": normalized.get(OBS_STATE), "env_state": normalized.get(OBS_ENV_STATE),
+            "action": normalized[ACTION], "episode": np.asarray(table.episode)}
+
+
+def head_batch(cache: CachedInputs, bounds: tuple[Tensor, Tensor], t: Tensor, frame_gap: int, chunk_size: int):
+    """What lerobot-train feeds psg_jepa for frames t, from the cache: the (earlier, current) encoder outputs with
+    the earlier frame clamped at the episode start (LeRobot's padded window), the current state and env state,
+    the action chunk and its padding mask (past the episode's end)."""
+    first, last = bounds
+    earlier = torch.maximum(t - frame_gap, first[t])
+    visual = None
+    if cache.visual is not None:
+        visual = torch.stack([cache.visual[earlier], cache.visual[t]], dim=2).float()
+    future = t[:, None] + torch.arange(chunk_size)
+    is_pad = future > last[t][:, None]
+    future = torch.minimum(future, last[t][:, None])
+    state = cache.state[t] if cache.state is not None else None
+    env_state = cache.env_state[t] if cache.env_state is not None else None
+    return visual, state, env_state, cache.action[future], is_pad
+
+
+def train_head(policy: PSGJEPAPolicy, cache: CachedInputs, steps: int, batch_size: int, seed: int,
+               progress: bool = True) -> float:
+    """`steps` AdamW steps of the policy's trainable part on random cached frames; returns the mean L1 of the
+    last 5% of steps. Optimizer, schedule and gradient clipping are the policy's LeRobot presets."""
+    cfg = policy.config
+    if cfg.condition_on_task:
+        raise ValueError("the frozen-input cache holds no task strings; train task-conditioned policies with "
+                         "lerobot-train")
+    bounds = episode_bounds(cache.episode)
+    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
+    scheduler = cfg.get_scheduler_preset().build(optimizer, num_training_steps=steps)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    generator = torch.Generator().manual_seed(seed)
+    policy.train()
+    losses = []
+    bar = tqdm(range(steps), desc="train head (cached inputs)", unit="step", disable=not progress)
+    for step in bar:
+        t = torch.randint(len(cache), (batch_size,), generator=generator)
+        visual, state, env_state, actions, is_pad = head_batch(cache, bounds, t, cfg.frame_gap, cfg.chunk_size)
+        loss = chunk_l1_loss(policy.model.decode(visual, state, env_state), actions, is_pad)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.optimizer_grad_clip_norm)
+        optimizer.step()
+        scheduler.step()
+        losses.append(loss.item())
+        if step % 50 == 0:
+            bar.set_postfix(l1=f"{np.mean(losses[-50:]):.4f}")
+    return float(np.mean(losses[-max(1, steps // 20):]))
