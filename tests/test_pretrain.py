@@ -228,3 +228,10 @@ def test_extra_state_keys_and_joint_subset(synthetic_dataset):
     cfg = policy.model.cfg
     assert (cfg.state_dim, cfg.joint_dim) == (4, 1)
     assert policy.model.dq_scale.shape == (3, 1) and policy.model.state_head.net[-1].out_features == 4
+
+
+def test_a_dataset_without_recording_facts_warns_which_flag_is_missing(synthetic_dataset, caplog):
+    with caplog.at_level("WARNING"):
+        policy = make(synthetic_dataset)
+    assert policy.config.joint_indices is None
+    assert "--policy.joint_indices" in caplog.text

@@ -118,3 +118,28 @@ def test_crashed_episode_is_never_written(tmp_path, monkeypatch):
     assert meta["seeds"] == [0, 2] and meta["failed_seeds"] == [1] and "simulated crash" in meta["errors"]["1"]
     ds = _load(root, "local/fetch_pick_place")
     assert ds.num_episodes == 2 and len(ds) == 100
+
+
+def test_the_recording_carries_the_object_pose_and_its_own_facts(tiny_aloha):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+    from lerobot_psg.recording_meta import read_recording_meta
+    from lerobot_psg.sim.aloha import object_pose
+
+    ds = _load(tiny_aloha, "local/aloha_transfer_cube")
+    # observation.environment_state is the cube's free-joint pose; at reset it is where the env put it.
+    np.testing.assert_allclose(ds[0]["observation.environment_state"].numpy()[:2],
+                               object_pose("transfer_cube", 0)[:2], atol=1e-4)
+    facts = read_recording_meta(tiny_aloha)
+    assert facts["joint_indices"] == JOINT_INDICES["aloha_transfer_cube"]
+    assert facts["default_camera"] == "observation.images.top"
+    # psg_world_model takes its defaults from there; an explicit flag wins.
+    meta = LeRobotDatasetMetadata("local/aloha_transfer_cube", root=tiny_aloha)
+    base = dict(model_size="tiny", frameskip=2, sigreg_num_proj=16, device="cpu")
+    policy = make_policy(PSGWorldModelConfig(**base), ds_meta=meta)
+    assert policy.config.joint_indices == JOINT_INDICES["aloha_transfer_cube"]
+    assert policy.model.cfg.joint_dim == 12 and policy.config.camera_key == "observation.images.top"
+    policy = make_policy(PSGWorldModelConfig(**base, joint_indices=[0, 1]), ds_meta=meta)
+    assert policy.model.cfg.joint_dim == 2

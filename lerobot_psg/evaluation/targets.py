@@ -80,8 +80,14 @@ def sim_target_sets() -> tuple[dict, dict]:
 
 
 def detect_env(table: FrameTable, repo_id: str) -> str | None:
-    """The recorded env a dataset came from, matched on its repo id, root folder or robot_type."""
+    """The recorded env a dataset came from: what its recording says (meta/psg_recording.json), else matched on
+    its repo id or root folder."""
+    from lerobot_psg.recording_meta import read_recording_meta
+
     single, _ = sim_target_sets()
+    recorded = read_recording_meta(table.root).get("env")
+    if recorded in single:
+        return recorded
     haystack = f"{repo_id} {table.root}".lower()
     for env in sorted(single, key=len, reverse=True):
         if env.lower() in haystack:

@@ -13,10 +13,29 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 
 from lerobot_psg.errors import NotAPolicyError
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+from lerobot_psg.recording_meta import RECORDING_FILE, read_recording_meta
 from lerobot_psg.pretrain.statistics import delta_q_statistics, episode_lengths
 from lerobot_psg.world_model.model import WorldModel
 
 logger = logging.getLogger(__name__)
+
+
+def _take_recording_defaults(config: PSGWorldModelConfig, root) -> None:
+    """Fill what the user left unset from what the recording knows (meta/psg_recording.json); a flag always wins.
+    The resolved values are saved in the checkpoint's config.json, so consumers never need the dataset for them."""
+    facts = read_recording_meta(root)
+    if config.camera_key is None and facts.get("default_camera") in config.image_features:
+        config.camera_key = facts["default_camera"]
+    if config.joint_indices is None:
+        if facts.get("joint_indices"):
+            config.joint_indices = list(facts["joint_indices"])
+            logger.info("joint_indices %s from the recording's metadata (%s)", config.joint_indices, RECORDING_FILE)
+        elif config.state_keys and config.state_keys[0] in config.input_features:
+            n = config.input_features[config.state_keys[0]].shape[0]
+            logger.warning(
+                "the dataset does not say which entries of %s are joint angles (no joint_indices in %s): Delta q "
+                "uses all %d entries. Pass --policy.joint_indices=[...] if some are not joints (grippers, "
+                "velocities).", config.state_keys[0], RECORDING_FILE, n)
 
 
 class PSGWorldModelPolicy(PreTrainedPolicy):
@@ -29,6 +48,8 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
 
     def __init__(self, config: PSGWorldModelConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
+        if dataset_meta is not None:
+            _take_recording_defaults(config, getattr(dataset_meta, "root", None))
         config.validate_features()
         self.config = config
         self.model = WorldModel(config.to_world_model_config())

@@ -159,6 +159,7 @@ PROBE_TARGETS: dict[str, dict[str, tuple[str, list[int] | None]]] = {
         "ee_pos": ("observation.ee_pos", None),
         "ee_rot": ("observation.ee_rot6d", None),
         "gripper": ("observation.gripper", None),
+        "object_pos": (ENV_STATE_KEY, [0, 1, 2]),
     },
     "ogbench_cube": {
         "joint_pos": ("observation.state", list(range(6))),
@@ -175,7 +176,8 @@ PROBE_TARGETS: dict[str, dict[str, tuple[str, list[int] | None]]] = {
         "object_pos": ("observation.object_pos", None),
     },
 }
-PROBE_TARGETS["aloha_insertion"] = dict(PROBE_TARGETS["aloha_transfer_cube"])
+PROBE_TARGETS["aloha_insertion"] = {**PROBE_TARGETS["aloha_transfer_cube"],
+                                    "object_pos": (ENV_STATE_KEY, [0, 1, 2, 7, 8, 9])}  # peg, socket
 PROBE_TARGETS["ogbench_cube_task"] = dict(PROBE_TARGETS["ogbench_cube"])
 
 # Targets defined on a pair of consecutive frames (t, t+1): velocities and the action taken at t.

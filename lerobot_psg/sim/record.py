@@ -9,7 +9,6 @@ episode never reaches the dataset). The success rate is printed and stored in ``
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import multiprocessing as mp
 import shutil
@@ -18,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from lerobot_psg.recording_meta import write_recording_meta
 from lerobot_psg.sim.features import ENV_NAMES, ENV_SPECS, dataset_features
 
 MAX_DEMO_SEED = 999  # lerobot-eval seeds start at 1000
@@ -200,7 +200,7 @@ def record_dataset(
         "require_success": require_success,
         "seconds": round(elapsed, 2),
     }
-    (root / "meta" / "psg_recording.json").write_text(json.dumps(meta, indent=2))
+    write_recording_meta(root, meta)
     print(f"[lerobot-psg-record] {env}: {n_ok} episodes written, success rate {rate:.1%} ({n_succ}/{n_tried}), "
           f"{elapsed:.1f} s -> {root}")
     if n_ok < num_episodes:

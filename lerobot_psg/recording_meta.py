@@ -1,0 +1,29 @@
+"""What a recording knows about its own data, written by `lerobot-psg-record` beside LeRobot's metadata and read by
+every consumer (pretraining defaults, the evaluation's env and probe targets), so nobody types it again.
+
+`meta/psg_recording.json` holds, among the recording's own log: `env` (the recorded env), `default_camera`,
+`joint_indices` (the entries of observation.state that are joint angles). A dataset recorded elsewhere has no such
+file; its consumers then need the explicit flags. Light module: json and pathlib only.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+RECORDING_FILE = Path("meta") / "psg_recording.json"
+
+
+def read_recording_meta(root: str | Path | None) -> dict:
+    """The recording's facts, or {} for a dataset that lerobot-psg-record did not write (or no local root)."""
+    if root is None:
+        return {}
+    path = Path(root) / RECORDING_FILE
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def write_recording_meta(root: str | Path, meta: dict) -> None:
+    path = Path(root) / RECORDING_FILE
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(meta, indent=2))
+    tmp.replace(path)  # never a half-written file
