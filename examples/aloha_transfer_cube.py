@@ -49,14 +49,20 @@ def override(flags: list[str], name: str, value) -> list[str]:
 
 
 def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
+    """Run one stage; its output (progress bars included) goes to the terminal and to `log`."""
     print(f"\n[{stage}] " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)
     t0 = time.time()
-    with open(log, "w") as f:
-        res = subprocess.run([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT)
+    with open(log, "wb") as f:
+        proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        while chunk := proc.stdout.read1(4096):
+            f.write(chunk)
+            sys.stdout.buffer.write(chunk)
+            sys.stdout.buffer.flush()
+        returncode = proc.wait()
     timings[stage] = round(time.time() - t0, 1)
-    if res.returncode != 0:
+    if returncode != 0:
         tail = log.read_text().splitlines()[-25:]
-        raise SystemExit(f"[{stage}] failed (exit {res.returncode}); last lines of {log}:\n" + "\n".join(tail))
+        raise SystemExit(f"[{stage}] failed (exit {returncode}); last lines of {log}:\n" + "\n".join(tail))
     print(f"[{stage}] done in {timings[stage]:.0f} s (log: {log})", flush=True)
 
 

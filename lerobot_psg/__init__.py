@@ -15,6 +15,9 @@ try:
 except ImportError:  # plain-PyTorch use of lerobot_psg.world_model
     pass
 else:
+    from lerobot_psg import quiet
+
+    quiet.install()
     from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig  # noqa: F401
     from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig  # noqa: F401
     from lerobot_psg.sim import env_configs  # noqa: F401
