@@ -401,3 +401,26 @@ def test_a_state_only_policy_has_no_encoder_and_needs_its_inputs():
 def test_an_unknown_visual_readout_is_refused():
     with pytest.raises(PSGConfigError, match="patches"):
         make_config(visual_readout="spatial")
+
+
+def test_temporal_ensembling_averages_every_prediction_for_a_step():
+    with pytest.raises(PSGConfigError, match="n_action_steps=1"):
+        make_config(temporal_ensemble_coeff=0.01, chunk_size=4, n_action_steps=4)
+    policy = PSGJEPAPolicy(make_config(temporal_ensemble_coeff=0.0, chunk_size=4, n_action_steps=1)).eval()
+    obs = [frames(batch=1) for _ in range(3)]
+    policy.reset()
+    predicted = []
+    original = policy.predict_action_chunk
+
+    def spy(batch):
+        out = original(batch)
+        predicted.append(out.clone())
+        return out
+
+    policy.predict_action_chunk = spy
+    acts = [policy.select_action(o) for o in obs]
+    assert len(predicted) == 3  # one query per step
+    # coeff 0: the action of step 2 is the plain mean of what the three queries predicted for step 2
+    expected = torch.stack([predicted[0][:, 2], predicted[1][:, 1], predicted[2][:, 0]]).mean(0)
+    assert torch.allclose(acts[2], expected, atol=1e-6)
+    assert torch.allclose(acts[0], predicted[0][:, 0])

@@ -62,6 +62,9 @@ class PSGJEPAConfig(PreTrainedConfig):
             projector. The env must report it (aloha_fast: --env.include_env_state=true).
         allow_encoder_camera_mismatch: use an encoder pretrained on a camera that this policy does not see.
         chunk_size / n_action_steps: actions predicted per query / executed open-loop before the next query.
+        temporal_ensemble_coeff: ACT's temporal ensembling (None: off). A chunk is predicted at every step and
+            each executed action is the exp(-coeff * i)-weighted mean of every prediction made for that step
+            (i = 0 the oldest; ACT uses 0.01). Needs n_action_steps=1.
     """
 
     # Encoder
@@ -100,6 +103,7 @@ class PSGJEPAConfig(PreTrainedConfig):
     head_hidden_dim: int = 1024
     head_num_blocks: int = 4
     head_dropout: float = 0.0
+    temporal_ensemble_coeff: float | None = None
 
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=encoder_normalization_mapping)
 
@@ -139,6 +143,10 @@ class PSGJEPAConfig(PreTrainedConfig):
         if self.visual_readout not in VISUAL_READOUTS:
             raise PSGConfigError(f"Unknown visual_readout {self.visual_readout!r}. Choose one of: "
                                  f"{', '.join(VISUAL_READOUTS)}")
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise PSGConfigError(
+                f"temporal ensembling predicts a chunk at every step, so it needs --policy.n_action_steps=1 (got "
+                f"{self.n_action_steps}); or drop --policy.temporal_ensemble_coeff to execute chunks open-loop.")
         if self.n_obs_steps != 1:
             raise PSGConfigError("psg_jepa sets its observation window with frame_gap; leave n_obs_steps at 1")
 

@@ -15,6 +15,7 @@ import torch.nn.functional as F  # noqa: N812
 from safetensors.torch import load_model
 from torch import Tensor, nn
 
+from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import log_model_loading_keys
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
@@ -107,6 +108,9 @@ class PSGJEPAPolicy(PreTrainedPolicy):
     def reset(self):
         """Called by lerobot-eval at every episode start."""
         self._action_queue: deque[Tensor] = deque([], maxlen=self.config.n_action_steps)
+        self._ensembler = None
+        if self.config.temporal_ensemble_coeff is not None:
+            self._ensembler = ACTTemporalEnsembler(self.config.temporal_ensemble_coeff, self.config.chunk_size)
         # Per camera, the last frame_gap + 1 frames; the oldest is the "earlier" frame of the next query. At an
         # episode start it is the first frame repeated, which is what the dataset's padded windows hold too.
         self._frame_history: dict[str, deque[Tensor]] = {
@@ -118,10 +122,12 @@ class PSGJEPAPolicy(PreTrainedPolicy):
         """One action per env step; a chunk is predicted every `n_action_steps` steps."""
         self.eval()
         self._remember_frames(batch)  # every step, so the earlier frame is exactly frame_gap steps back
-        if len(self._action_queue) == 0:
+        if self._ensembler is not None or len(self._action_queue) == 0:
             batch = dict(batch)
             for key, history in self._frame_history.items():
                 batch[key] = torch.stack([history[0], history[-1]], dim=1)
+            if self._ensembler is not None:  # a chunk every step, averaged with the earlier ones (ACT)
+                return self._ensembler.update(self.predict_action_chunk(batch))
             actions = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
             self._action_queue.extend(actions.transpose(0, 1))
         return self._action_queue.popleft()
