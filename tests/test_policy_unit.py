@@ -424,3 +424,13 @@ def test_temporal_ensembling_averages_every_prediction_for_a_step():
     expected = torch.stack([predicted[0][:, 2], predicted[1][:, 1], predicted[2][:, 0]]).mean(0)
     assert torch.allclose(acts[2], expected, atol=1e-6)
     assert torch.allclose(acts[0], predicted[0][:, 0])
+
+
+def test_building_a_policy_on_an_encoder_checkpoint_reads_it_once(encoder_ckpt):
+    from lerobot_psg.pretrain.loading import _read_checkpoint_dir
+
+    _read_checkpoint_dir.cache_clear()
+    cfg = make_config(encoder_path=str(encoder_ckpt))  # frame_gap is read from the checkpoint here
+    PSGJEPAPolicy(cfg)  # geometry checks and the encoder weights
+    assert _read_checkpoint_dir.cache_info().misses == 1
+    assert cfg.frame_gap == 3
