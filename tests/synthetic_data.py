@@ -17,8 +17,9 @@ from lerobot_psg.evaluation.planar_arm_env import SERVO_GAIN, render_planar_arm
 def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, hw: tuple[int, int] = (24, 32),
                            repo_id: str = "local/synthetic_arm", seed: int = 0, camera: str = "top",
                            with_state: bool = True, use_videos: bool = False,
-                           tasks: tuple[str, ...] = ("move the arm",)):
-    """Episode i gets task tasks[i % len(tasks)] (a multi-task dataset when several are given)."""
+                           tasks: tuple[str, ...] = ("move the arm",), extra_cameras: tuple[str, ...] = ()):
+    """Episode i gets task tasks[i % len(tasks)] (a multi-task dataset when several are given). Each extra camera
+    sees the same arm mirrored left-right (another view of the same scene)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     h, w = hw
@@ -27,6 +28,8 @@ def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, 
                                          "names": ["height", "width", "channels"]},
         "action": {"dtype": "float32", "shape": (2,), "names": ["q1", "q2"]},
     }
+    for cam in extra_cameras:
+        features[f"observation.images.{cam}"] = dict(features[f"observation.images.{camera}"])
     if with_state:
         features["observation.state"] = {"dtype": "float32", "shape": (2,), "names": ["q1", "q2"]}
         features["observation.ee_pos"] = {"dtype": "float32", "shape": (2,), "names": ["x", "y"]}
@@ -37,8 +40,11 @@ def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, 
         q = rng.uniform(-np.pi, np.pi, size=2)
         for _t in range(length):
             target = q + rng.normal(0.0, 0.25, size=2)
-            frame = {f"observation.images.{camera}": render_planar_arm(q, h, w), "action": target.astype(np.float32),
+            image = render_planar_arm(q, h, w)
+            frame = {f"observation.images.{camera}": image, "action": target.astype(np.float32),
                      "task": tasks[episode % len(tasks)]}
+            for cam in extra_cameras:
+                frame[f"observation.images.{cam}"] = np.ascontiguousarray(image[:, ::-1])
             if with_state:
                 frame["observation.state"] = q.astype(np.float32)
                 frame["observation.ee_pos"] = np.array(

@@ -30,17 +30,22 @@ def run(script, *args, check=True):
     return proc
 
 
+def pretrain(tmp, dataset, out, *extra, variant="psg"):
+    run("lerobot-train", "--policy.type=psg_world_model", f"--policy.variant={variant}",
+        "--policy.model_size=tiny", "--policy.frameskip=2", "--policy.sigreg_num_proj=64",
+        f"--dataset.repo_id={REPO}", f"--dataset.root={tmp / dataset}", "--steps=2", "--batch_size=4",
+        "--num_workers=0", "--policy.device=cpu", f"--output_dir={tmp / out}", "--save_freq=2",
+        "--wandb.enable=false", *extra)
+
+
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
-    """A tiny dataset and one psg and one lewm checkpoint of the real pretraining stage."""
+    """A tiny dataset and one psg and one lewm checkpoint of the real pretraining stage, both pretrained with the
+    last 2 of the 6 episodes held out (LeRobot's --dataset.eval_split), so the evaluations may test on those."""
     tmp = tmp_path_factory.mktemp("eval_cli")
     make_synthetic_dataset(tmp / "ds", num_episodes=6, length=40)
     for variant in ("psg", "lewm"):
-        run("lerobot-train", "--policy.type=psg_world_model", f"--policy.variant={variant}",
-            "--policy.model_size=tiny", "--policy.frameskip=2", "--policy.sigreg_num_proj=64",
-            f"--dataset.repo_id={REPO}", f"--dataset.root={tmp / 'ds'}", "--steps=2", "--batch_size=4",
-            "--num_workers=0", "--policy.device=cpu", f"--output_dir={tmp / variant}", "--save_freq=2",
-            "--wandb.enable=false")
+        pretrain(tmp, "ds", variant, "--dataset.eval_split=0.3", variant=variant)
     return tmp
 
 
@@ -64,6 +69,8 @@ def test_probe_cli_compares_checkpoints_and_baselines(workdir):
     assert set(payload["results"]["single"]) == {"state", "ee_pos"}
     assert set(payload["results"]["pair"]) == {"Action", "StateChange"}
     assert not set(payload["split"]["train_episodes"]) & set(payload["split"]["test_episodes"])
+    assert payload["split"]["test_episodes"] == [4, 5]  # exactly the episodes eval_split held out of pretraining
+    assert payload["pair_stride"] == 2  # the checkpoints' frameskip
     cell = payload["results"]["single"]["state"]["psg"]
     assert {"linear", "mlp"} <= set(cell) and "r2" in cell["linear"]
     assert " / " in (out / "probes.md").read_text() and "| psg |" in proc.stdout
@@ -136,3 +143,38 @@ def test_plan_cli_offline_only(workdir):
     proc = run("lerobot-psg-plan", "--encoders=pixels:8", "--env=none", "--epochs=1", "--data_fractions=1.0",
                "--seeds=0", "--planner.hidden=16", *dataset_args(workdir), f"--output_dir={out}")
     assert "Held-out action MSE" in proc.stdout and "Success rate" not in proc.stdout
+
+
+def test_evaluations_refuse_to_score_encoders_on_their_training_episodes(workdir):
+    pretrain(workdir, "ds", "psg_all")  # every episode
+    pretrain(workdir, "ds", "psg_first4", "--dataset.episodes=[0,1,2,3]")
+    for script, extra in (("lerobot-psg-probe", ["--mlp_steps=5"]), ("lerobot-psg-rollout", ["--num_segments=4"]),
+                          ("lerobot-psg-plan", ["--env=none", "--epochs=1", "--seeds=0", "--data_fractions=1.0"])):
+        proc = run(script, f"--encoders={workdir / 'psg_all'}", *dataset_args(workdir), *extra,
+                   f"--output_dir={workdir / 'leak'}", check=False)
+        assert proc.returncode == 2, script
+        assert "--dataset.eval_split" in proc.stderr and "Traceback" not in proc.stderr.split("error:")[-1]
+    # A subset-pretrained encoder is tested on the episodes it never saw; a leak can be forced, and is reported.
+    out = workdir / "subset"
+    run("lerobot-psg-probe", f"--encoders={workdir / 'psg_first4'}", "--mlp_steps=5", *dataset_args(workdir),
+        f"--output_dir={out}")
+    assert json.loads((out / "probes.json").read_text())["split"]["test_episodes"] == [4, 5]
+    out = workdir / "forced"
+    run("lerobot-psg-probe", f"--encoders={workdir / 'psg_all'}", "--mlp_steps=5", "--allow_trained_episodes=true",
+        *dataset_args(workdir), f"--output_dir={out}")
+    assert "OVERRIDDEN" in (out / "probes.md").read_text()
+
+
+def test_probe_reads_the_camera_the_encoder_was_pretrained_on(workdir):
+    make_synthetic_dataset(workdir / "two_cams", num_episodes=4, length=40, extra_cameras=("side",))
+    pretrain(workdir, "two_cams", "psg_side", "--policy.camera_key=observation.images.side",
+             "--dataset.episodes=[0,1,2]")
+    out = workdir / "side"
+    run("lerobot-psg-probe", f"--encoders={workdir / 'psg_side'}", "--mlp_steps=5", f"--dataset.repo_id={REPO}",
+        f"--dataset.root={workdir / 'two_cams'}", f"--output_dir={out}")
+    payload = json.loads((out / "probes.json").read_text())
+    assert payload["camera"] == "observation.images.side"  # not the dataset's first camera (top)
+    run("lerobot-psg-probe", f"--encoders={workdir / 'psg_side'}", "--mlp_steps=5", f"--dataset.repo_id={REPO}",
+        f"--dataset.root={workdir / 'two_cams'}", "--dataset.camera_key=observation.images.top",
+        f"--output_dir={out}")
+    assert json.loads((out / "probes.json").read_text())["camera"] == "observation.images.top"  # a flag wins

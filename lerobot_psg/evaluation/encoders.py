@@ -30,6 +30,7 @@ class FrozenEncoder:
     spec: str
     module: nn.Module
     world_model: nn.Module | None = None  # set for checkpoints: the predictor is needed by the rollout check
+    facts: object | None = None  # checkpoints: pretrain.loading.CheckpointFacts (camera, frameskip, training data)
 
     @torch.no_grad()
     def embed(self, images: torch.Tensor) -> torch.Tensor:
@@ -130,7 +131,7 @@ def _timm_backbone(what: str, image_size: int, seed: int) -> nn.Module:
 def build_encoder(item: str, device: str = "cpu", timm_image_size: int = 224, seed: int = 0,
                   with_world_model: bool = False) -> FrozenEncoder:
     label, spec = _label_and_spec(item)
-    world_model = None
+    world_model = facts = None
     try:
         if spec.startswith("random:"):
             module = _random_world_model_encoder(spec.removeprefix("random:"), seed)
@@ -139,8 +140,9 @@ def build_encoder(item: str, device: str = "cpu", timm_image_size: int = 224, se
         elif spec.startswith("pixels:"):
             module = RawPixels(int(spec.removeprefix("pixels:")))
         else:
-            from lerobot_psg.pretrain.loading import load_world_model
+            from lerobot_psg.pretrain.loading import load_world_model, read_checkpoint
 
+            facts = read_checkpoint(spec)
             world_model = load_world_model(spec, device)
             module = world_model.encoder
     except Exception as e:
@@ -150,7 +152,7 @@ def build_encoder(item: str, device: str = "cpu", timm_image_size: int = 224, se
     module = module.to(device).eval()
     for p in module.parameters():
         p.requires_grad_(False)
-    return FrozenEncoder(label, spec, module, world_model)
+    return FrozenEncoder(label, spec, module, world_model, facts)
 
 
 def build_encoders(items: list[str], **kwargs) -> list[FrozenEncoder]:

@@ -26,7 +26,8 @@ from lerobot_psg.evaluation.gcidm import PlannerData, PlannerTraining, make_plan
 from lerobot_psg.evaluation.goal_envs import (ENV_CHOICES, aloha_episodes, detect_env, ogbench_episodes,
                                               planar_arm_episodes)
 from lerobot_psg.evaluation.report import line_plot, markdown_table, write_json
-from lerobot_psg.evaluation.split import split_episodes, subsample_episodes
+from lerobot_psg.evaluation.held_out import held_out_split, resolve_camera
+from lerobot_psg.evaluation.split import subsample_episodes
 
 logger = logging.getLogger(__name__)
 
@@ -51,6 +52,8 @@ class PlanConfig:
     min_goal_distance: float = 0.5  # planar_arm: only start/goal pairs at least this far apart (rad)
     test_fraction: float = 0.2  # held-out episodes (offline MSE; planar_arm start/goal pairs)
     split_seed: int = 0
+    # Test on episodes an encoder was pretrained on anyway (refused by default; written into the report).
+    allow_trained_episodes: bool = False
     batch_size: int = 64
     device: str = "cpu"
     timm_image_size: int = 224
@@ -86,7 +89,12 @@ def plan(cfg: PlanConfig) -> dict:
         raise ValueError(f"unknown env {env!r}; choose one of {ENV_CHOICES}")
     encoders = build_encoders(split_list(cfg.encoders), device=cfg.device, timm_image_size=cfg.timm_image_size,
                               seed=cfg.split_seed)
-    train_ids, test_ids = split_episodes(table.episode_ids(), cfg.test_fraction, cfg.split_seed)
+    table = resolve_camera(table, encoders, cfg.dataset.camera_key)
+    split = held_out_split(encoders, table, cfg.dataset.repo_id, cfg.test_fraction, cfg.split_seed,
+                           cfg.allow_trained_episodes)
+    train_ids, test_ids = split.train, split.test
+    logger.info("camera %s, %d train / %d test episodes (%s)", table.camera_key, len(train_ids), len(test_ids),
+                split.leak_check)
     mean, std = table.action_mean_std("action")
     raw_actions = table.column("action")
     actions = normalize(raw_actions, mean, std)
@@ -129,7 +137,8 @@ def plan(cfg: PlanConfig) -> dict:
     write_json(out / "plan.json", {
         "config": {**vars(cfg), "dataset": vars(cfg.dataset), "planner": vars(cfg.planner)}, "env": env,
         "encoders": {e.label: e.spec for e in encoders},
-        "split": {"train_episodes": train_ids.tolist(), "test_episodes": test_ids.tolist()},
+        "split": {"train_episodes": train_ids.tolist(), "test_episodes": test_ids.tolist(),
+                  "leak_check": split.leak_check}, "camera": table.camera_key,
         "goal_instances": [ep.name for ep in episodes], "results": results})
     md = render_markdown(results, env, epochs, fractions, seeds, len(episodes), cfg)
     (out / "plan.md").write_text(md)

@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +15,7 @@ import torch
 from tqdm import tqdm
 
 from lerobot_psg.evaluation.action_chunks import normalize
+from lerobot_psg.evaluation.held_out import held_out_split, resolve_camera
 from lerobot_psg.evaluation.common_cli import parse_ints, run_main, setup, split_list
 from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
 from lerobot_psg.evaluation.encoders import build_encoders, embed_all
@@ -32,6 +33,9 @@ class RolloutConfig:
     num_segments: int = 512
     horizons: str = "5,10,15,20,25,30"  # model steps reported in the table (the curve covers 1..max)
     context: int | None = None  # observed frames; None: the model's context (num_frames - 1, i.e. 3)
+    # Segments come from held-out episodes: those no compared encoder was pretrained on, else a seeded split.
+    test_fraction: float = 0.2
+    allow_trained_episodes: bool = False  # roll out on pretraining episodes anyway (written into the report)
     seed: int = 0
     batch_size: int = 64
     device: str = "cpu"
@@ -70,19 +74,26 @@ def rollout(cfg: RolloutConfig) -> dict:
         raise ValueError(f"--horizons must be positive model-step counts, got {cfg.horizons!r}")
     table = load_frame_table(cfg.dataset)
     encoders = build_encoders(split_list(cfg.encoders), device=cfg.device, seed=cfg.seed, with_world_model=True)
+    table = resolve_camera(table, encoders, cfg.dataset.camera_key)
+    split = held_out_split(encoders, table, cfg.dataset.repo_id, cfg.test_fraction, cfg.seed,
+                           cfg.allow_trained_episodes)
+    table = load_frame_table(replace(cfg.dataset, camera_key=table.camera_key, episodes=split.test.tolist()))
+    logger.info("rolling out on %d held-out episodes of %s (%s)", len(split.test), table.camera_key, split.leak_check)
     results = {}
     for enc in encoders:
         results[enc.label] = evaluate_checkpoint(enc, table, cfg, max(horizons))
         results[enc.label]["mse"] = {str(h): results[enc.label]["mse_per_horizon"][h - 1] for h in horizons}
     out = Path(cfg.output_dir)
     write_json(out / "rollout.json", {"config": {**vars(cfg), "dataset": vars(cfg.dataset)},
+                                      "split": {"test_episodes": split.test.tolist(), "leak_check": split.leak_check},
                                       "encoders": {e.label: e.spec for e in encoders}, "results": results})
     rows = [[lab, str(r["num_segments"])] + [f"{r['mse'][str(h)]:.4f}" for h in horizons] for lab, r in results.items()]
     table_md = markdown_table(["Encoder", "segments", *[f"h={h}" for h in horizons]], rows)
     steps = {lab: r["frameskip"] for lab, r in results.items()}
     md = (f"# Open-loop latent rollout MSE\n\nDataset `{cfg.dataset.repo_id}` ({table.root}); context "
           f"{[r['context'] for r in results.values()]} frames, horizons in model steps (frameskip {steps}), "
-          f"seed {cfg.seed}.\n\n{table_md}\n")
+          f"seed {cfg.seed}; camera `{table.camera_key}`, {len(split.test)} test episodes.\n\nHeld-out check: "
+          f"{split.leak_check}.\n\n{table_md}\n")
     (out / "rollout.md").write_text(md)
     series = {lab: (list(range(1, max(horizons) + 1)), r["mse_per_horizon"], None) for lab, r in results.items()}
     line_plot(series, "horizon (model steps)", "latent MSE", out / "rollout.png", "Open-loop rollout error")
