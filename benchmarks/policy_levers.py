@@ -62,8 +62,8 @@ def build_policy(run: dict, args, meta, encoders: dict[str, str], seed: int):
     encoder = run["encoder"]
     torch.manual_seed(seed)  # the random-init encoder, the readout and the head
     cfg = PSGJEPAConfig(encoder_path=encoders.get(encoder), model_size=args.random_size, freeze_encoder=True,
-                        chunk_size=args.chunk_size, n_action_steps=args.chunk_size, device=args.device,
-                        **policy_args)
+                        chunk_size=args.chunk_size, n_action_steps=args.n_action_steps or args.chunk_size,
+                        temporal_ensemble_coeff=args.temporal_ensemble_coeff, device=args.device, **policy_args)
     return make_policy(cfg, ds_meta=meta)
 
 
@@ -117,7 +117,8 @@ def write_report(table: dict, args, out: Path) -> None:
              f"{100 * v['lifted_rate']:.0f}%", f"{v['train_l1']:.3f}", f"{v['train_seconds']:.0f}",
              f"{v['trainable_params'] / 1e6:.2f} M"] for label, v in table.items()]
     text = (f"Dataset {args.dataset_root} (first {args.episodes} demos), cameras {args.cameras}, chunk "
-            f"{args.chunk_size}, {args.steps} head steps at batch {args.batch_size} on cached frozen-encoder inputs, "
+            f"{args.chunk_size}, {args.n_action_steps or args.chunk_size} actions per query, temporal ensembling "
+            f"{args.temporal_ensemble_coeff}, {args.steps} head steps at batch {args.batch_size} on cached frozen-encoder inputs, "
             f"lerobot-eval on aloha_fast, {args.eval_episodes} episodes per seed from env seed {args.eval_seed} "
             f"+ 100 x seed. Encoders: {args.encoders or '-'}; random = random init ({args.random_size}).\n\n"
             + markdown_table(header, rows) + "\n")
@@ -150,6 +151,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=50, help="train on the first N demos of the dataset")
     p.add_argument("--cameras", default="top", help="comma-separated cameras of the image runs")
     p.add_argument("--chunk_size", type=int, default=16)
+    p.add_argument("--n_action_steps", type=int, default=None, help="actions executed per query (default: chunk)")
+    p.add_argument("--temporal_ensemble_coeff", type=float, default=None, help="ACT temporal ensembling (needs "
+                   "--n_action_steps=1)")
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--batch_size", type=int, default=64)
     p.add_argument("--seeds", default="0")
@@ -185,7 +189,8 @@ def main() -> None:
     for run in runs:
         for seed in parse_ints(args.seeds):
             key = {"run": run["name"], "episodes": args.episodes, "cameras": args.cameras, "seed": seed,
-                   "steps": args.steps, "chunk_size": args.chunk_size}
+                   "steps": args.steps, "chunk_size": args.chunk_size,
+                   "n_action_steps": args.n_action_steps or args.chunk_size, "te": args.temporal_ensemble_coeff}
             done = [r for r in results if r["key"] == key]
             if done:
                 selected.append(done[0])
@@ -196,7 +201,9 @@ def main() -> None:
             t0 = time.time()
             train_l1 = train_head(policy, cache, args.steps, args.batch_size, seed)
             train_seconds = time.time() - t0
-            tag = f"{run['name'].replace('@', '_at_')}_ep{args.episodes}_{args.cameras.replace(',', '+')}_s{seed}"
+            tag = (f"{run['name'].replace('@', '_at_')}_ep{args.episodes}_{args.cameras.replace(',', '+')}"
+                   f"_c{args.chunk_size}x{key['n_action_steps']}{'_te' if key['te'] is not None else ''}"
+                   f"_{args.steps}_s{seed}")
             ckpt = out / tag / "pretrained_model"
             for part in (policy, preprocessor, postprocessor):
                 part.save_pretrained(ckpt)

@@ -434,3 +434,16 @@ def test_building_a_policy_on_an_encoder_checkpoint_reads_it_once(encoder_ckpt):
     PSGJEPAPolicy(cfg)  # geometry checks and the encoder weights
     assert _read_checkpoint_dir.cache_info().misses == 1
     assert cfg.frame_gap == 3
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_a_non_finite_state_never_becomes_an_action(bad):
+    policy = PSGJEPAPolicy(make_config())
+    obs = frames(batch=2)
+    obs["observation.state"][1, 0] = bad
+    with pytest.raises(ValueError, match=r"observation.state holds NaN or inf \(batch rows \[1\]\)"):
+        policy.select_action(obs)
+    image = frames(batch=1)
+    image[CAM][0, 0, 0, 0] = bad
+    with pytest.raises(ValueError, match=f"{CAM} holds NaN"):
+        policy.predict_action_chunk(image)

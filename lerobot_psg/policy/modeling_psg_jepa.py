@@ -171,6 +171,8 @@ class PSGJEPAPolicy(PreTrainedPolicy):
             if x.ndim != 5 or x.shape[1] != 2:
                 raise ValueError(f"{key}: expected (B, C, H, W) or (B, 2, C, H, W) (earlier, current frame), got "
                                  f"{tuple(x.shape)}")
+            if x.is_floating_point():
+                _check_finite(x, key)
             images.append(x)
         state = _current(batch, OBS_STATE, "use_proprio=true",
                          "Use an env that reports the robot state (for gym-aloha: obs_type=pixels_agent_pos).") \
@@ -289,7 +291,17 @@ def _current(batch: dict[str, Tensor], key: str, flag: str, fix: str) -> Tensor:
         raise ValueError(f"this policy was trained with '{key}' ({flag}) but the observation has no such key (got "
                          f"{sorted(batch)}). {fix}")
     x = batch[key]
-    return x[:, -1] if x.ndim == 3 else x
+    x = x[:, -1] if x.ndim == 3 else x
+    _check_finite(x, key)
+    return x
+
+
+def _check_finite(x: Tensor, key: str) -> None:
+    """NaN or inf in an input would come out as NaN actions, which a robot must never receive."""
+    if not torch.isfinite(x).all():
+        rows = torch.nonzero(~torch.isfinite(x).reshape(len(x), -1).all(dim=1)).flatten().tolist()
+        raise ValueError(f"{key} holds NaN or inf (batch rows {rows[:8]}); psg_jepa refuses to compute actions "
+                         "from it. Check the sensor or env that produced it (or the dataset, if training).")
 
 
 def _check_cameras_present(config: PSGJEPAConfig, batch: dict) -> None:
