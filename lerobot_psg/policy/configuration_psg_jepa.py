@@ -15,18 +15,11 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 from lerobot_psg.errors import PSGConfigError
-from lerobot_psg.pretrain.configuration_psg_world_model import (
-    adamw_preset,
-    cosine_warmup_preset,
-    encoder_normalization_mapping,
-)
-from lerobot_psg.world_model.config import IMAGENET_MEAN, IMAGENET_STD, SIZE_PRESETS
-
-# The encoder's geometry. With `encoder_path` these are read from the checkpoint (and saved in this policy's
+from lerobot_psg.presets import adamw_preset, cosine_warmup_preset, encoder_normalization_mapping
+# The encoder's geometry. With `encoder_path` it is read from the checkpoint (and saved in this policy's
 # config.json, so a reloaded policy rebuilds its encoder without opening the encoder checkpoint again); without
-# it they come from `model_size`'s preset.
-ENCODER_GEOMETRY_FIELDS = ("image_size", "patch_size", "embed_dim", "encoder_depth", "encoder_heads",
-                           "projector_hidden")
+# it it comes from `model_size`'s preset.
+from lerobot_psg.world_model.config import ENCODER_GEOMETRY_FIELDS, IMAGENET_MEAN, IMAGENET_STD, SIZE_PRESETS
 VISUAL_READOUTS = ("cls", "patches")
 DEFAULT_FRAME_GAP = 5  # the world model's default frameskip, used when there is no checkpoint to read it from
 

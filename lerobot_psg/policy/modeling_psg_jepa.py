@@ -22,9 +22,9 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from lerobot.utils.device_utils import resolve_safetensors_device
 
 from lerobot_psg.errors import PSGConfigError
-from lerobot_psg.policy.configuration_psg_jepa import ENCODER_GEOMETRY_FIELDS, PSGJEPAConfig
+from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector, SpatialAttentionPool
-from lerobot_psg.world_model.config import WorldModelConfig
+from lerobot_psg.world_model.config import ENCODER_GEOMETRY_FIELDS, WorldModelConfig
 from lerobot_psg.world_model.encoder import ImageEncoder
 
 logger = logging.getLogger(__name__)

@@ -10,33 +10,9 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 from lerobot_psg.errors import PSGConfigError
-from lerobot_psg.world_model.config import SIZE_PRESETS, WorldModelConfig, load_variant, variant_names
-
-GEOMETRY_FIELDS = tuple(SIZE_PRESETS["lewm"])
-
-
-def encoder_normalization_mapping() -> dict[str, NormalizationMode]:
-    """LeRobot normalization for anything that feeds the encoder (the pretraining stage and the psg_jepa policy alike).
-
-    The encoder resizes and normalizes images with its own saved statistics, so LeRobot passes them through as
-    [0, 1]; ImageNet or dataset statistics here would normalize twice. State, environment state (object poses)
-    and action are z-scored."""
-    return {"VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.MEAN_STD,
-            "ENV": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD}
-
-
-def adamw_preset(cfg) -> AdamWConfig:
-    """AdamW from a config's optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm (both policy types)."""
-    return AdamWConfig(lr=cfg.optimizer_lr, weight_decay=cfg.optimizer_weight_decay,
-                       grad_clip_norm=cfg.optimizer_grad_clip_norm)
-
-
-def cosine_warmup_preset(cfg) -> CosineDecayWithWarmupSchedulerConfig:
-    """Linear warmup, then cosine to 1% of the peak, stepped per optimizer step (LeRobot shrinks it to --steps)."""
-    return CosineDecayWithWarmupSchedulerConfig(
-        num_warmup_steps=cfg.scheduler_warmup_steps, num_decay_steps=cfg.scheduler_decay_steps,
-        peak_lr=cfg.optimizer_lr, decay_lr=cfg.optimizer_lr * 1e-2,
-    )
+from lerobot_psg.presets import adamw_preset, cosine_warmup_preset, encoder_normalization_mapping
+from lerobot_psg.world_model.config import (GEOMETRY_FIELDS, SIZE_PRESETS, WorldModelConfig, load_variant,
+                                            variant_names)
 
 
 @PreTrainedConfig.register_subclass("psg_world_model")

@@ -34,6 +34,12 @@ SIZE_PRESETS: dict[str, dict] = {
     ),
 }
 
+# The geometry every size preset sets, and its encoder part: what a consumer of the encoder alone (the policy)
+# copies from a checkpoint.
+GEOMETRY_FIELDS = tuple(SIZE_PRESETS["lewm"])
+ENCODER_GEOMETRY_FIELDS = ("image_size", "patch_size", "embed_dim", "encoder_depth", "encoder_heads",
+                           "projector_hidden")
+
 VARIANTS_DIR = Path(__file__).parent / "variants"
 
 
