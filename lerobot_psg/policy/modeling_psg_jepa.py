@@ -10,11 +10,13 @@ import logging
 from collections import deque
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 from safetensors.torch import load_model
 from torch import Tensor, nn
 
+from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import log_model_loading_keys
@@ -23,6 +25,7 @@ from lerobot.utils.device_utils import resolve_safetensors_device
 
 from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+from lerobot_psg.policy.encoded_dataset import ENCODED_PREFIX, camera_key, encoded_key, read_encoded_meta
 from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector, SpatialAttentionPool
 from lerobot_psg.world_model.config import ENCODER_GEOMETRY_FIELDS, WorldModelConfig
 from lerobot_psg.world_model.encoder import ImageEncoder
@@ -43,6 +46,8 @@ class PSGJEPAPolicy(PreTrainedPolicy):
         """`load_encoder_weights=False` (what `from_pretrained` passes) builds the encoder from the geometry saved
         in the config instead of opening `encoder_path`: a full policy checkpoint already holds its weights."""
         super().__init__(config)
+        if dataset_meta is not None:
+            _use_encoded_dataset(config, getattr(dataset_meta, "root", None))
         config.validate_features()
         self.config = config
         if dataset_meta is not None:
@@ -137,14 +142,38 @@ class PSGJEPAPolicy(PreTrainedPolicy):
         """(B, chunk_size, action_dim), normalized. Cameras given as (B, C, H, W) count as a still scene (both
         frames equal); (B, 2, C, H, W) are (earlier, current)."""
         self.eval()
-        return self.model(*self._model_inputs(batch))
+        return self._predict(batch)
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        actions_hat = self.model(*self._model_inputs(batch))
+        actions_hat = self._predict(batch)
         l1_loss = chunk_l1_loss(actions_hat, batch[ACTION], batch.get("action_is_pad"))
         return l1_loss, {"l1_loss": l1_loss.item()}
 
     # --- batch -> tensors --------------------------------------------------------------------------------
+    def _predict(self, batch: dict[str, Tensor]) -> Tensor:
+        """The chunk for a batch of camera frames, or of a `lerobot-psg-encode` dataset's encoder outputs."""
+        encoded = [encoded_key(k) for k in self.config.cameras]
+        if encoded and all(k in batch for k in encoded):
+            images, state, env_state, task_ids = self._model_inputs(batch, with_images=False)
+            return self.model.decode(self._encoded_visual(batch, encoded), state, env_state, task_ids)
+        return self.model(*self._model_inputs(batch))
+
+    def _encoded_visual(self, batch: dict[str, Tensor], keys: list[str]) -> Tensor:
+        """(B, 2, F) flattened encoder outputs per camera -> what `PSGJEPA.encode` returns."""
+        enc = self.model.encoder
+        shape = (1 + enc.num_patches, enc.vit.embed_dim) if self.model.readout is not None else (enc.latent_dim,)
+        out = []
+        for key in keys:
+            x = batch[key]
+            if x.ndim == 2:  # one frame: a still scene, as for images
+                x = torch.stack([x, x], dim=1)
+            if x.shape[-1] != int(np.prod(shape)):
+                raise ValueError(f"{key} has {x.shape[-1]} values per frame, this policy's encoder and readout "
+                                 f"give {int(np.prod(shape))} {shape}: encode the dataset with the policy's "
+                                 "encoder and --visual_readout")
+            out.append(x.reshape(x.shape[0], x.shape[1], *shape))
+        return torch.stack(out, dim=1)
+
     def _remember_frames(self, batch: dict[str, Tensor]) -> None:
         _check_cameras_present(self.config, batch)
         for key, history in self._frame_history.items():
@@ -159,12 +188,13 @@ class PSGJEPAPolicy(PreTrainedPolicy):
                 history.extend([frame] * self.config.frame_gap)
             history.append(frame)
 
-    def _model_inputs(self, batch: dict[str, Tensor]):
+    def _model_inputs(self, batch: dict[str, Tensor], with_images: bool = True):
         """LeRobot batch -> (images per camera, state, env_state, task ids), what `PSGJEPA.forward` takes."""
         cfg = self.config
-        _check_cameras_present(cfg, batch)
+        if with_images:
+            _check_cameras_present(cfg, batch)
         images = []
-        for key in cfg.cameras:
+        for key in cfg.cameras if with_images else []:
             x = batch[key]
             if x.ndim == 4:
                 x = torch.stack([x, x], dim=1)
@@ -182,7 +212,7 @@ class PSGJEPAPolicy(PreTrainedPolicy):
             if cfg.uses_env_state else None
         task_ids = None
         if cfg.condition_on_task:
-            first = next(x for x in (*images, state, env_state) if x is not None)
+            first = next(x for x in (*images, state, env_state, batch.get(ACTION)) if x is not None)
             task_ids = self._task_ids(batch.get("task"), first.shape[0], first.device)
         return images, state, env_state, task_ids
 
@@ -319,12 +349,42 @@ def _check_dataset_has_features(config: PSGJEPAConfig, dataset_meta) -> None:
     """The config may come from a file or an earlier checkpoint; its declared inputs must exist in the dataset."""
     needed = (list(config.cameras) + ([OBS_STATE] if config.uses_proprio else [])
               + ([OBS_ENV_STATE] if config.uses_env_state else []) + [ACTION])
-    missing = [k for k in needed if k not in dataset_meta.features]
+    missing = [k for k in needed if k not in dataset_meta.features and encoded_key(k) not in dataset_meta.features]
     if missing:
         raise ValueError(
             f"the dataset {getattr(dataset_meta, 'repo_id', '')} lacks feature(s) {missing} that this psg_jepa "
             f"config declares (dataset features: {sorted(dataset_meta.features)}). Use a dataset that has them, "
             "or adjust --policy.camera_keys / --policy.use_proprio=false.")
+
+
+def _use_encoded_dataset(config: PSGJEPAConfig, root) -> None:
+    """Training on a `lerobot-psg-encode` dataset: check it was encoded by this policy's frozen encoder and readout,
+    then declare the cameras it was encoded from as the policy's inputs (so the checkpoint is an image policy)."""
+    encoded = [k for k in config.input_features if k.startswith(ENCODED_PREFIX)]
+    if not encoded:
+        return
+    meta = read_encoded_meta(root)
+    source = f"the encoded dataset {root}"
+    if not meta:
+        raise ValueError(f"{source} has {encoded} but no meta/psg_encoded.json: write it with lerobot-psg-encode")
+    from lerobot_psg.pretrain.loading import resolve_checkpoint_dir
+
+    if config.encoder_path is None:
+        raise PSGConfigError(f"{source} holds outputs of the encoder {meta['encoder']}: pass "
+                             f"--policy.encoder_path={meta['encoder']}")
+    if resolve_checkpoint_dir(config.encoder_path, config.encoder_revision).resolve() != Path(meta["encoder"]):
+        raise PSGConfigError(f"{source} was encoded by {meta['encoder']}, not by --policy.encoder_path="
+                             f"{config.encoder_path}: pass that encoder, or re-encode with lerobot-psg-encode")
+    if not config.freeze_encoder:
+        raise PSGConfigError(f"{source} holds a frozen encoder's outputs; train on it with "
+                             "--policy.freeze_encoder=true (to fine-tune the encoder, train on the image dataset)")
+    if config.visual_readout != meta["visual_readout"]:
+        raise PSGConfigError(f"{source} was encoded for --policy.visual_readout={meta['visual_readout']}, not "
+                             f"{config.visual_readout}: pass that readout, or re-encode")
+    features = {k: f for k, f in config.input_features.items() if not k.startswith(ENCODED_PREFIX)}
+    for key in encoded:
+        features[camera_key(key)] = PolicyFeature(type=FeatureType.VISUAL, shape=tuple(meta["cameras"][camera_key(key)]))
+    config.input_features = features
 
 
 def _same_source(a: str | None, b: str | None) -> bool:

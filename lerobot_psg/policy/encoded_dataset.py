@@ -1,0 +1,172 @@
+"""A LeRobotDataset of frozen-encoder outputs, so that `lerobot-train --policy.type=psg_jepa` trains the head
+without decoding a video frame or running the ViT.
+
+    lerobot-psg-encode --encoder=outputs/wm_psg --visual_readout=patches \\
+        --dataset.repo_id=local/tc --dataset.root=data/tc --output_root=data/tc_encoded
+    lerobot-train --policy.type=psg_jepa --policy.encoder_path=outputs/wm_psg --policy.freeze_encoder=true \\
+        --policy.visual_readout=patches --dataset.repo_id=local/tc_encoded --dataset.root=data/tc_encoded ...
+
+The encoded dataset has every numeric feature and the episodes and tasks of its source, and, per camera, the
+encoder's output for each frame as `observation.encoded.<camera>` (the projected CLS latent for
+`--visual_readout=cls`, the ViT's tokens for `patches`), plus `meta/psg_encoded.json`: the encoder, the readout and
+each camera's image shape. With a frozen encoder (weights and BatchNorm statistics fixed) and no image augmentation,
+those outputs are exactly what the policy computes from the images in training, so training on them is the same
+optimization at a fraction of the cost (`tests/test_encoded_dataset.py` checks a batch of each against the other).
+A policy trained this way is an ordinary image policy: its config lists the cameras, not the encoded keys, and
+`lerobot-eval` runs it on camera frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+ENCODED_PREFIX = "observation.encoded."
+ENCODED_META = Path("meta") / "psg_encoded.json"
+IMAGE_PREFIX = "observation.images."
+# Columns LeRobot writes itself for every frame.
+BOOKKEEPING = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
+READOUT_OUTPUT = {"cls": "latent", "patches": "tokens"}  # what of the encoder each policy readout reads
+
+
+def encoded_key(camera_key: str) -> str:
+    return ENCODED_PREFIX + camera_key.removeprefix(IMAGE_PREFIX)
+
+
+def camera_key(encoded: str) -> str:
+    return IMAGE_PREFIX + encoded.removeprefix(ENCODED_PREFIX)
+
+
+def read_encoded_meta(root) -> dict:
+    """meta/psg_encoded.json of an encoded dataset, or {} for any other dataset."""
+    if root is None:
+        return {}
+    path = Path(root) / ENCODED_META
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+@torch.no_grad()
+def encoder_outputs(encoder, output: str, images: torch.Tensor) -> torch.Tensor:
+    """(N, C, H, W) frames -> (N, D) latents or (N, 1 + P, embed_dim) tokens: what `PSGJEPA.encode` computes."""
+    return encoder.tokens(images) if output == "tokens" else encoder(images)
+
+
+def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, root: str | Path, output_root: Path,
+                          cameras: list[str] | None = None, episodes: list[int] | None = None,
+                          output_repo_id: str | None = None, batch_size: int = 128, overwrite: bool = False,
+                          device: str = "cpu") -> Path:
+    """Encode every frame of the source dataset (selected episodes) and write the encoded dataset."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
+    from lerobot_psg.pretrain.loading import load_encoder, read_checkpoint
+
+    if visual_readout not in READOUT_OUTPUT:
+        raise ValueError(f"unknown visual_readout {visual_readout!r}; choose one of {', '.join(READOUT_OUTPUT)}")
+    output = READOUT_OUTPUT[visual_readout]
+    output_root = Path(output_root)
+    if output_root.exists():
+        if not overwrite:
+            raise FileExistsError(f"{output_root} exists; pass --overwrite to replace it")
+        shutil.rmtree(output_root)
+    facts = read_checkpoint(encoder_path)
+    encoder = load_encoder(facts.path, device)
+    source = LeRobotDatasetMetadata(repo_id, root=root)
+    image_keys = [k for k, f in source.features.items() if f["dtype"] in ("image", "video")]
+    cameras = cameras or [facts.camera_key or image_keys[0]]
+    cameras = [c if c.startswith(IMAGE_PREFIX) else IMAGE_PREFIX + c for c in cameras]
+    missing = [c for c in cameras if c not in image_keys]
+    if missing:
+        raise ValueError(f"camera(s) {missing} are not in {root} (cameras: {image_keys}); pass --cameras=...")
+    table = load_frame_table(DatasetArgs(repo_id=repo_id, root=str(root), camera_key=cameras[0], episodes=episodes))
+    numeric = [k for k, f in source.features.items()
+               if f["dtype"] not in ("image", "video", "string") and k not in BOOKKEEPING]
+
+    probe = encoder_outputs(encoder, output, torch.zeros(1, *_chw(source.features[cameras[0]]), device=device))
+    features = {k: dict(source.features[k]) for k in numeric}
+    for cam in cameras:
+        features[encoded_key(cam)] = {"dtype": "float32", "shape": (int(probe[0].numel()),), "names": None}
+
+    t0 = time.time()
+    per_camera = {}
+    for cam in cameras:
+        chunks = []
+        for images in tqdm(iterate_images(replace(table, camera_key=cam), repo_id, batch_size=batch_size),
+                           total=-(-len(table) // batch_size), desc=f"encoding {cam}", unit="batch"):
+            chunks.append(encoder_outputs(encoder, output, images.to(device)).flatten(1).float().cpu().numpy())
+        per_camera[cam] = np.concatenate(chunks)
+    columns = {k: table.column(k).astype(np.float32) for k in numeric}
+    tasks = source.episodes["tasks"]
+
+    out = LeRobotDataset.create(repo_id=output_repo_id or f"{repo_id}_encoded", fps=source.fps, features=features,
+                                root=output_root, robot_type=source.robot_type, use_videos=False)
+    try:
+        starts = np.r_[0, np.flatnonzero(np.diff(table.episode)) + 1, len(table)]
+        for a, b in tqdm(list(zip(starts[:-1], starts[1:])), desc="writing episodes", unit="ep"):
+            ep = int(table.episode[a])
+            task = tasks[ep][0] if tasks[ep] else ""
+            for t in range(a, b):
+                frame = {k: v[t].reshape(features[k]["shape"]) for k, v in columns.items()}
+                frame.update({encoded_key(c): per_camera[c][t] for c in cameras})
+                out.add_frame({**frame, "task": task})
+            out.save_episode()
+    finally:
+        out.finalize()
+    meta = {
+        "encoder": str(facts.path), "encoder_variant": facts.config.variant, "visual_readout": visual_readout,
+        "output": output, "output_shape": list(probe.shape[1:]),
+        "cameras": {c: list(_chw(source.features[c])) for c in cameras},
+        "source": {"repo_id": repo_id, "root": str(Path(root).resolve()), "episodes": episodes},
+        "seconds": round(time.time() - t0, 1),
+    }
+    (output_root / ENCODED_META).write_text(json.dumps(meta, indent=2))
+    print(f"[lerobot-psg-encode] {len(table)} frames of {len(starts) - 1} episodes, {cameras} -> {output} "
+          f"{tuple(probe.shape[1:])} per frame, {meta['seconds']:.0f} s -> {output_root}")
+    return output_root
+
+
+def _chw(feature: dict) -> tuple[int, int, int]:
+    """A LeRobot image feature's (C, H, W); datasets store (H, W, C) with names [height, width, channels]."""
+    names = feature.get("names") or []
+    if len(names) == 3 and names[2] in ("channel", "channels"):
+        h, w, c = feature["shape"]
+    else:
+        c, h, w = feature["shape"]
+    return int(c), int(h), int(w)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(prog="lerobot-psg-encode", description=__doc__.split("\n\n")[0])
+    p.add_argument("--encoder", required=True, help="psg_world_model checkpoint (folder or Hub repo id)")
+    p.add_argument("--visual_readout", default="cls", help="cls (the latent z) or patches (the ViT tokens)")
+    p.add_argument("--dataset.repo_id", dest="repo_id", required=True)
+    p.add_argument("--dataset.root", dest="root", default=None)
+    p.add_argument("--dataset.episodes", dest="episodes", default=None, help="e.g. [0,1,2] (default: all)")
+    p.add_argument("--cameras", default=None, help="comma-separated (default: the encoder's camera)")
+    p.add_argument("--output_root", required=True, type=Path)
+    p.add_argument("--output_repo_id", default=None)
+    p.add_argument("--batch_size", type=int, default=128)
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--device", default="cpu")
+    a = p.parse_args(argv)
+    episodes = json.loads(a.episodes) if a.episodes else None
+    try:
+        write_encoded_dataset(a.encoder, a.visual_readout, a.repo_id, a.root, a.output_root,
+                              a.cameras.split(",") if a.cameras else None, episodes, a.output_repo_id,
+                              a.batch_size, a.overwrite, a.device)
+    except (ValueError, FileExistsError, FileNotFoundError) as e:
+        print(f"lerobot-psg-encode: error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""lerobot-psg-encode writes a frozen encoder's outputs as a LeRobotDataset; psg_jepa trains on it through the real
+lerobot-train, sees exactly what it would compute from the images, and the checkpoint is an ordinary image policy."""
+
+import json
+import subprocess
+
+import pytest
+import torch
+from conftest import cli
+from torch.utils.data import default_collate
+
+REPO_ID = "local/synthetic_arm"
+
+
+@pytest.fixture(scope="module")
+def encoder_ckpt(tmp_path_factory, synthetic_dataset):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+
+    cfg = PSGWorldModelConfig(model_size="tiny", frameskip=3, sigreg_num_proj=16, device="cpu")
+    wm = make_policy(cfg, ds_meta=LeRobotDatasetMetadata(REPO_ID, root=synthetic_dataset))
+    bn = wm.model.encoder.projector.net[1]
+    bn.running_mean.uniform_(-1, 1)  # not the fresh statistics: a loaded encoder cannot pass for a new one
+    out = tmp_path_factory.mktemp("wm") / "pretrained_model"
+    wm.save_pretrained(out)
+    return out
+
+
+def encode(encoder, dataset, out, *extra):
+    return subprocess.run([cli("lerobot-psg-encode"), f"--encoder={encoder}", f"--dataset.repo_id={REPO_ID}",
+                           f"--dataset.root={dataset}", f"--output_root={out}", *extra],
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("readout", ["cls", "patches"])
+def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthetic_dataset, tmp_path, readout):
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+
+    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "enc", f"--visual_readout={readout}")
+    assert res.returncode == 0, res.stderr[-2000:]
+    meta = json.loads((tmp_path / "enc" / "meta" / "psg_encoded.json").read_text())
+    assert meta["visual_readout"] == readout and list(meta["cameras"]) == ["observation.images.top"]
+
+    def policy_on(root):
+        cfg = PSGJEPAConfig(encoder_path=str(encoder_ckpt), freeze_encoder=True, visual_readout=readout,
+                            readout_queries=2, readout_value_dim=4, chunk_size=4, n_action_steps=4,
+                            head_hidden_dim=32, device="cpu")
+        ds_meta = LeRobotDatasetMetadata(REPO_ID, root=root)
+        torch.manual_seed(0)
+        policy = make_policy(cfg, ds_meta=ds_meta)
+        pre, _ = make_pre_post_processors(policy.config, dataset_stats=ds_meta.stats)
+        ds = LeRobotDataset(REPO_ID, root=root, delta_timestamps=resolve_delta_timestamps(policy.config, ds_meta))
+        return policy, pre, ds
+
+    image_policy, image_pre, image_ds = policy_on(synthetic_dataset)
+    enc_policy, enc_pre, enc_ds = policy_on(tmp_path / "enc")
+    # Trained on encoded data, the policy still declares the camera: lerobot-eval feeds it frames.
+    assert enc_policy.config.input_features["observation.images.top"] == \
+        image_policy.config.input_features["observation.images.top"]
+    assert not any(k.startswith("observation.encoded") for k in enc_policy.config.input_features)
+    idx = [0, 2, 39, 40, 75, 159]  # episode starts (earlier frame clamped), ends (padded chunks)
+    image_batch = image_pre(default_collate([image_ds[i] for i in idx]))
+    enc_batch = enc_pre(default_collate([enc_ds[i] for i in idx]))
+    assert "observation.images.top" not in enc_batch
+    enc_policy.load_state_dict(image_policy.state_dict())
+    for p in (image_policy, enc_policy):
+        p.train()
+    with torch.no_grad():
+        loss_images, _ = image_policy.forward(image_batch)
+        loss_encoded, _ = enc_policy.forward(enc_batch)
+    assert torch.allclose(loss_images, loss_encoded, atol=1e-5)
+
+
+def test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy(encoder_ckpt, synthetic_dataset, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
+
+    assert encode(encoder_ckpt, synthetic_dataset, tmp_path / "enc", "--visual_readout=patches").returncode == 0
+    args = [cli("lerobot-train"), "--policy.type=psg_jepa", f"--policy.encoder_path={encoder_ckpt}",
+            "--policy.freeze_encoder=true", "--policy.head_hidden_dim=32", "--policy.chunk_size=4",
+            "--policy.n_action_steps=4", f"--dataset.repo_id={REPO_ID}", f"--dataset.root={tmp_path / 'enc'}",
+            "--steps=2", "--batch_size=4", "--num_workers=0", "--policy.device=cpu", "--wandb.enable=false",
+            "--save_freq=2"]
+    wrong = subprocess.run(args + [f"--output_dir={tmp_path / 'wrong'}"], capture_output=True, text=True, timeout=600)
+    assert wrong.returncode != 0 and "--policy.visual_readout=patches" in wrong.stderr  # encoded for patches
+    res = subprocess.run(args + ["--policy.visual_readout=patches", f"--output_dir={tmp_path / 'run'}"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ckpt = tmp_path / "run" / "checkpoints" / "last" / "pretrained_model"
+    policy = PSGJEPAPolicy.from_pretrained(ckpt)
+    assert policy.config.cameras == ["observation.images.top"]
+    frames = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.state": torch.zeros(1, 2)}
+    assert policy.select_action(frames).shape == (1, 2)
+    assert LeRobotDatasetMetadata(REPO_ID, root=tmp_path / "enc").total_episodes == 4
+
+
+def test_encode_refuses_an_existing_output_and_an_unknown_camera(encoder_ckpt, synthetic_dataset, tmp_path):
+    (tmp_path / "exists").mkdir()
+    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "exists")
+    assert res.returncode == 2 and "--overwrite" in res.stderr
+    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "x", "--cameras=wrist")
+    assert res.returncode == 2 and "observation.images.top" in res.stderr
