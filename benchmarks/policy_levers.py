@@ -1,23 +1,21 @@
-"""What psg_jepa needs to solve ALOHA transfer cube: the levers of issue 9, side by side on one set of demos.
+"""What psg_jepa needs to solve ALOHA transfer cube: one lever per run, on the same demos and the same env seeds.
 
-Each named run trains a psg_jepa policy on the same demonstrations with a frozen encoder (the head is trained on
-inputs encoded once, `lerobot_psg.policy.frozen_cache`), writes it as an ordinary LeRobot checkpoint and evaluates
-it with the real `lerobot-eval` on `aloha_fast`, every run on the same env seeds. Runs:
+A run trains a psg_jepa policy with a frozen encoder (or none) on the first `--episodes` demos, on inputs encoded
+once (`lerobot_psg.policy.frozen_cache`: the windows, padding, loss and presets of lerobot-train), saves it as an
+ordinary LeRobot checkpoint and evaluates it on `aloha_fast` over env seeds `--eval_seed` onwards:
 
-    state_ceiling   no camera: joints + the true cube pose (observation.environment_state). The ceiling of
-                    everything after the encoder (chunking, normalization, the gripper, the eval loop).
-    joints_only     no camera, joints only: the floor (the policy cannot know where the cube is).
-    cls             the encoder's latent z (projected CLS) of each frame, the policy's default readout.
-    patches         z plus a spatial attention readout of the ViT's patch tokens (--policy.visual_readout=patches).
-    <run>@<enc>     any image run on another encoder of --encoders, e.g. patches@random, cls@lewm; `random` is a
-                    random-init encoder of --random_size, the floor of pretraining.
+- `--eval=inprocess` (default): LeRobot's own loop in this process (preprocessor -> select_action ->
+  postprocessor on FastAlohaEnv, one env, seed eval_seed + i for episode i), without lerobot-eval's video writing;
+- `--eval=lerobot-eval`: the real `lerobot-eval` (`--seed=eval_seed`, batch 1: the same seeds).
 
-    OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_levers.py --dataset_root=data/tc200 \\
-        --encoders=psg=outputs/wm_psg --runs=state_ceiling,joints_only,cls,patches,patches@random \\
-        --episodes=50 --output_dir=outputs/levers
+The levers are flags: `--state_only --env_state` (no camera; joints + true cube pose: the ceiling of everything
+after the encoder), `--encoder` (a psg_world_model checkpoint; none: random init of `--size`), `--readout`
+(cls | patches), `--cams`, `--steps`, `--chunk`, `--exec` (actions per query), `--te` (ACT temporal ensembling),
+`--episodes`. Each finished run appends one line to `--results` (JSON lines); `--checkpoint` evaluates a saved one.
 
-Every finished run is kept in runs.json (keyed by run, demos, cameras and seed); a rerun only does what is
-missing. results.md / results.json / policy_levers.png summarize the selected runs.
+    OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_levers.py --state_only --env_state --steps 10000 \\
+        --exec 1 --te 0.01
+    python benchmarks/policy_levers.py --encoder outputs/wm_psg --readout patches --steps 10000 --exec 1 --te 0.01
 """
 
 from __future__ import annotations
@@ -33,193 +31,141 @@ import torch
 
 from aloha_eval import lerobot_eval_aloha_fast
 
-IMAGE_RUNS = {"cls": {"visual_readout": "cls"}, "patches": {"visual_readout": "patches"}}
-STATE_RUNS = {"state_ceiling": {"camera_keys": [], "use_env_state": True},
-              "joints_only": {"camera_keys": [], "use_env_state": False}}
+REPO_ID = "local/aloha_transfer_cube"
 
 
-def parse_run(name: str, encoders: dict[str, str]) -> dict:
-    base, _, encoder = name.partition("@")
-    if base in STATE_RUNS:
-        return {"name": name, "encoder": None, "policy": STATE_RUNS[base],
-                "eval_extra": ["--env.include_env_state=true"] if STATE_RUNS[base]["use_env_state"] else []}
-    if base not in IMAGE_RUNS:
-        raise SystemExit(f"unknown run {name!r}: use one of {sorted(STATE_RUNS) + sorted(IMAGE_RUNS)}, optionally "
-                         f"@<encoder> for the image runs")
-    encoder = encoder or "psg"
-    if encoder != "random" and encoder not in encoders:
-        raise SystemExit(f"run {name!r} needs encoder {encoder!r}: pass --encoders={encoder}=<checkpoint>")
-    return {"name": name, "encoder": encoder, "policy": IMAGE_RUNS[base], "eval_extra": []}
-
-
-def build_policy(run: dict, args, meta, encoders: dict[str, str], seed: int):
-    from lerobot.policies.factory import make_policy
+def build(a, meta):
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 
-    policy_args = dict(run["policy"])
-    policy_args.setdefault("camera_keys", [f"observation.images.{c}" for c in args.cameras.split(",")])
-    encoder = run["encoder"]
-    torch.manual_seed(seed)  # the random-init encoder, the readout and the head
-    cfg = PSGJEPAConfig(encoder_path=encoders.get(encoder), model_size=args.random_size, freeze_encoder=True,
-                        chunk_size=args.chunk_size, n_action_steps=args.n_action_steps or args.chunk_size,
-                        temporal_ensemble_coeff=args.temporal_ensemble_coeff, device=args.device, **policy_args)
-    return make_policy(cfg, ds_meta=meta)
+    cams = [] if a.state_only else [f"observation.images.{c}" for c in a.cams.split(",")]
+    torch.manual_seed(a.seed)
+    cfg = PSGJEPAConfig(encoder_path=a.encoder, model_size=a.size, camera_keys=cams, use_env_state=a.env_state,
+                        freeze_encoder=True, chunk_size=a.chunk, n_action_steps=a.exec,
+                        temporal_ensemble_coeff=a.te, visual_readout=a.readout, readout_queries=a.queries,
+                        optimizer_lr=a.lr, device=a.device)
+    policy = make_policy(cfg, ds_meta=meta)
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    return policy, pre, post
 
 
-def get_cache(run: dict, policy, preprocessor, table, args, out: Path, seed: int):
-    """The frozen encoder's outputs are cached on disk per encoder, kind and demos; state columns are cheap."""
+def cached_inputs(a, policy, pre, table):
+    """The frozen encoder's outputs are cached on disk per encoder, readout kind, cameras and demos."""
     from lerobot_psg.policy.frozen_cache import CachedInputs, encode_frames, normalized_columns
 
-    cfg = policy.config
     visual = None
-    if cfg.cameras:
-        kind = "tokens" if cfg.visual_readout == "patches" else "latents"
-        enc = run["encoder"] if run["encoder"] != "random" else f"random{seed}"
-        cams = "+".join(c.split(".")[-1] for c in cfg.cameras)
-        path = out / "cache" / f"{enc}_{kind}_{cams}_ep{args.episodes}.pt"
+    if policy.config.cameras:
+        name = (a.encoder or f"random_{a.size}_{a.seed}").strip("/").replace("/", "_")
+        path = a.cache_dir / f"{name}_{a.readout}_{a.cams}_{a.episodes}_{Path(a.root).name}.pt"
         if path.is_file():
             visual = torch.load(path)
         else:
-            visual = encode_frames(policy, table, args.repo_id, visual_dtype=torch.float16)
+            visual = encode_frames(policy, table, REPO_ID, visual_dtype=torch.float16)
             path.parent.mkdir(parents=True, exist_ok=True)
             torch.save(visual, path)
-    return CachedInputs(visual=visual, **normalized_columns(policy, preprocessor, table))
+    return CachedInputs(visual=visual, **normalized_columns(policy, pre, table))
 
 
-def summarize(results: list[dict]) -> dict:
-    by_run: dict[str, list[dict]] = {}
-    for r in results:
-        by_run.setdefault(r["label"], []).append(r)
-    table = {}
-    for label, runs in by_run.items():
-        rewards = np.concatenate([r["max_rewards"] for r in runs])
-        rates = [r["success_rate"] for r in runs]
-        table[label] = {
-            "seeds": len(runs), "episodes": len(rewards),
-            "success_rate": float(np.mean(rates)), "success_std": float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0,
-            "avg_max_reward": float(rewards.mean()),
-            "lifted_rate": float(np.mean(rewards >= 2)),
-            "train_l1": float(np.mean([r["train_l1"] for r in runs])),
-            "train_seconds": float(np.mean([r["train_seconds"] for r in runs])),
-            "trainable_params": runs[0]["trainable_params"],
-        }
-    return table
+@torch.no_grad()
+def evaluate_inprocess(policy, pre, post, cams: list[str], image_hw, n_episodes: int, first_seed: int):
+    """lerobot-eval's loop for one env: LeRobot's observation conversion, the policy's processors, its queue."""
+    from lerobot.envs.utils import preprocess_observation
 
+    from lerobot_psg.sim.aloha import FastAlohaEnv
 
-def write_report(table: dict, args, out: Path) -> None:
-    from lerobot_psg.evaluation.report import markdown_table, write_json, _plt
-
-    header = ["run", "demos", "seeds", "eval episodes", "success (mean ± std over seeds)", "mean max reward (0-4)",
-              "lifted (reward >= 2)", "train L1", "head train s", "trainable params"]
-    rows = [[label, str(args.episodes), str(v["seeds"]), str(v["episodes"]),
-             f"{100 * v['success_rate']:.0f}% ± {100 * v['success_std']:.0f}", f"{v['avg_max_reward']:.2f}",
-             f"{100 * v['lifted_rate']:.0f}%", f"{v['train_l1']:.3f}", f"{v['train_seconds']:.0f}",
-             f"{v['trainable_params'] / 1e6:.2f} M"] for label, v in table.items()]
-    text = (f"Dataset {args.dataset_root} (first {args.episodes} demos), cameras {args.cameras}, chunk "
-            f"{args.chunk_size}, {args.n_action_steps or args.chunk_size} actions per query, temporal ensembling "
-            f"{args.temporal_ensemble_coeff}, {args.steps} head steps at batch {args.batch_size} on cached frozen-encoder inputs, "
-            f"lerobot-eval on aloha_fast, {args.eval_episodes} episodes per seed from env seed {args.eval_seed} "
-            f"+ 100 x seed. Encoders: {args.encoders or '-'}; random = random init ({args.random_size}).\n\n"
-            + markdown_table(header, rows) + "\n")
-    (out / "results.md").write_text(text)
-    write_json(out / "results.json", {"args": {k: str(v) for k, v in vars(args).items()}, "runs": table})
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(1.2 * len(table) + 2, 3.4))
-    labels = list(table)
-    ax.bar(labels, [100 * table[k]["success_rate"] for k in labels],
-           yerr=[100 * table[k]["success_std"] for k in labels], color="tab:blue", label="success %")
-    ax.plot(labels, [25 * table[k]["avg_max_reward"] for k in labels], "o", color="tab:orange",
-            label="mean max reward x 25")
-    ax.set_ylim(0, 100)
-    ax.set_ylabel("%")
-    ax.set_title(f"psg_jepa levers, ALOHA transfer cube ({args.episodes} demos)")
-    ax.legend(loc="upper right", fontsize=8)
-    plt.setp(ax.get_xticklabels(), rotation=20, ha="right")
-    fig.tight_layout()
-    fig.savefig(out / "policy_levers.png", dpi=120)
-    plt.close(fig)
-    print(text)
+    env = FastAlohaEnv("transfer_cube", cameras=tuple(c.split(".")[-1] for c in cams), image_size=image_hw,
+                       include_env_state=True)
+    rewards = []
+    for seed in range(first_seed, first_seed + n_episodes):
+        obs, _ = env.reset(seed=seed)
+        policy.reset()
+        best = 0.0
+        for _ in range(400):  # aloha_fast's episode_length
+            batch = preprocess_observation({k: (np.ascontiguousarray(v) if isinstance(v, np.ndarray) else
+                                                {c: np.ascontiguousarray(i) for c, i in v.items()})
+                                            for k, v in obs.items()})
+            action = post(policy.select_action(pre(batch)))[0].numpy()
+            obs, reward, terminated, _, _ = env.step(action)
+            best = max(best, reward)
+            if terminated:
+                break
+        rewards.append(best)
+    rewards = np.asarray(rewards)
+    return {"success_rate": float(np.mean(rewards == 4)), "avg_max_reward": float(rewards.mean()),
+            "max_rewards": rewards.tolist()}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--dataset_root", required=True)
-    p.add_argument("--repo_id", default="local/aloha_transfer_cube")
-    p.add_argument("--encoders", default="", help="name=checkpoint,... (psg_world_model checkpoints)")
-    p.add_argument("--runs", default="state_ceiling,joints_only,cls,patches")
-    p.add_argument("--episodes", type=int, default=50, help="train on the first N demos of the dataset")
-    p.add_argument("--cameras", default="top", help="comma-separated cameras of the image runs")
-    p.add_argument("--chunk_size", type=int, default=16)
-    p.add_argument("--n_action_steps", type=int, default=None, help="actions executed per query (default: chunk)")
-    p.add_argument("--temporal_ensemble_coeff", type=float, default=None, help="ACT temporal ensembling (needs "
-                   "--n_action_steps=1)")
+    p.add_argument("--root", default="data/tc200", help="a lerobot-psg-record dataset of aloha_transfer_cube")
+    p.add_argument("--episodes", type=int, default=50, help="train on the first N demos")
+    p.add_argument("--encoder", default=None)
+    p.add_argument("--size", default="cpu", help="model_size of a random-init encoder (no --encoder)")
+    p.add_argument("--readout", default="cls", choices=["cls", "patches"])
+    p.add_argument("--queries", type=int, default=16)
+    p.add_argument("--cams", default="top")
+    p.add_argument("--state_only", action="store_true")
+    p.add_argument("--env_state", action="store_true", help="feed observation.environment_state (true cube pose)")
     p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--batch_size", type=int, default=64)
-    p.add_argument("--seeds", default="0")
-    p.add_argument("--eval_episodes", type=int, default=20)
+    p.add_argument("--bs", type=int, default=64)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--chunk", type=int, default=16)
+    p.add_argument("--exec", type=int, default=16, help="actions executed per query (n_action_steps)")
+    p.add_argument("--te", type=float, default=None, help="temporal ensembling coefficient (needs --exec 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n_eval", type=int, default=20)
     p.add_argument("--eval_seed", type=int, default=1000)
-    p.add_argument("--random_size", default="cpu", help="model_size of the random-init encoder")
+    p.add_argument("--eval", default="inprocess", choices=["inprocess", "lerobot-eval"])
+    p.add_argument("--checkpoint", type=Path, default=None, help="evaluate this saved policy instead of training")
+    p.add_argument("--save", type=Path, default=None, help="where to save the trained policy")
+    p.add_argument("--cache_dir", type=Path, default=Path("outputs/levers_cache"))
+    p.add_argument("--results", type=Path, default=Path("outputs/policy_levers.jsonl"))
     p.add_argument("--device", default="cpu")
-    p.add_argument("--output_dir", type=Path, default=Path("outputs/policy_levers"))
-    args = p.parse_args()
+    a = p.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
 
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_psg.evaluation.common_cli import parse_ints, setup, split_list
     from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
     from lerobot_psg.policy.frozen_cache import train_head
+    from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 
-    setup(seed=0, threads=int(os.environ.get("OMP_NUM_THREADS", "1")))
-    out = args.output_dir.resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    encoders = dict(e.split("=", 1) for e in split_list(args.encoders))
-    runs = [parse_run(name, encoders) for name in split_list(args.runs)]
-    meta = LeRobotDatasetMetadata(args.repo_id, root=args.dataset_root)
-    table = load_frame_table(DatasetArgs(repo_id=args.repo_id, root=args.dataset_root,
-                                         episodes=list(range(args.episodes))))
-    first_camera = f"observation.images.{args.cameras.split(',')[0]}"
-    image_hw = tuple(meta.features[first_camera]["shape"][:2])
-
-    runs_file = out / "runs.json"
-    results = json.loads(runs_file.read_text()) if runs_file.is_file() else []
-    selected = []
-    for run in runs:
-        for seed in parse_ints(args.seeds):
-            key = {"run": run["name"], "episodes": args.episodes, "cameras": args.cameras, "seed": seed,
-                   "steps": args.steps, "chunk_size": args.chunk_size,
-                   "n_action_steps": args.n_action_steps or args.chunk_size, "te": args.temporal_ensemble_coeff}
-            done = [r for r in results if r["key"] == key]
-            if done:
-                selected.append(done[0])
-                continue
-            policy = build_policy(run, args, meta, encoders, seed)
-            preprocessor, postprocessor = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
-            cache = get_cache(run, policy, preprocessor, table, args, out, seed)
-            t0 = time.time()
-            train_l1 = train_head(policy, cache, args.steps, args.batch_size, seed)
-            train_seconds = time.time() - t0
-            tag = (f"{run['name'].replace('@', '_at_')}_ep{args.episodes}_{args.cameras.replace(',', '+')}"
-                   f"_c{args.chunk_size}x{key['n_action_steps']}{'_te' if key['te'] is not None else ''}"
-                   f"_{args.steps}_s{seed}")
-            ckpt = out / tag / "pretrained_model"
-            for part in (policy, preprocessor, postprocessor):
-                part.save_pretrained(ckpt)
-            t1 = time.time()
-            cams = args.cameras if policy.config.cameras else args.cameras.split(",")[0]
-            res = lerobot_eval_aloha_fast(ckpt, out / tag / "eval", image_hw, args.eval_episodes,
-                                          args.eval_seed + 100 * seed, cameras=cams, device=args.device,
-                                          extra=run["eval_extra"])
-            row = {"key": key, "label": run["name"], **res, "train_l1": train_l1,
-                   "train_seconds": round(train_seconds, 1), "eval_seconds": round(time.time() - t1, 1),
-                   "trainable_params": sum(p.numel() for p in policy.parameters() if p.requires_grad)}
-            results.append(row)
-            selected.append(row)
-            runs_file.write_text(json.dumps(results, indent=2))
-            print(json.dumps({k: v for k, v in row.items() if k != "max_rewards"}), flush=True)
-    write_report(summarize(selected), args, out)
+    meta = LeRobotDatasetMetadata(REPO_ID, root=a.root)
+    row = {"args": {k: str(v) for k, v in vars(a).items()}}
+    if a.checkpoint is not None:
+        policy = PSGJEPAPolicy.from_pretrained(a.checkpoint)
+        pre, post = make_pre_post_processors(policy.config, pretrained_path=str(a.checkpoint))
+        ckpt = a.checkpoint
+    else:
+        table = load_frame_table(DatasetArgs(repo_id=REPO_ID, root=a.root, episodes=list(range(a.episodes))))
+        policy, pre, post = build(a, meta)
+        cache = cached_inputs(a, policy, pre, table)
+        t0 = time.time()
+        row["train_l1"] = train_head(policy, cache, a.steps, a.bs, a.seed)
+        row["train_seconds"] = round(time.time() - t0, 1)
+        ckpt = a.save or Path("outputs/levers") / f"run_{int(time.time())}"
+        for part in (policy, pre, post):
+            part.save_pretrained(ckpt)
+    row["checkpoint"] = str(ckpt)
+    cams = policy.config.cameras
+    image_hw = tuple(meta.features[cams[0]]["shape"][:2]) if cams else (72, 96)
+    t0 = time.time()
+    if a.eval == "inprocess":
+        res = evaluate_inprocess(policy, pre, post, cams, image_hw, a.n_eval, a.eval_seed)
+    else:
+        res = lerobot_eval_aloha_fast(Path(ckpt), Path(f"{ckpt}_eval"), image_hw, a.n_eval, a.eval_seed,
+                                      cameras=",".join(c.split(".")[-1] for c in cams) or "top", device=a.device,
+                                      extra=["--env.include_env_state=true"] if policy.config.uses_env_state else [])
+    row.update(res, eval_seconds=round(time.time() - t0, 1),
+               trainable_params=sum(q.numel() for q in policy.parameters() if q.requires_grad))
+    a.results.parent.mkdir(parents=True, exist_ok=True)
+    with open(a.results, "a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(f"RESULT success {res['success_rate']:.2f} mean max reward {res['avg_max_reward']:.2f} "
+          f"{res['max_rewards']} ({json.dumps(row['args'])})", flush=True)
 
 
 if __name__ == "__main__":

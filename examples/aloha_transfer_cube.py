@@ -2,8 +2,9 @@
 
 1. record scripted demonstrations       lerobot-psg-record --env=aloha_transfer_cube ...
 2. pretrain the grounded encoder        lerobot-train --policy.type=psg_world_model ...
-3. train the policy on that encoder     lerobot-train --policy.type=psg_jepa --policy.encoder_path=<step 2> ...
-4. evaluate it                          lerobot-eval --policy.path=<step 3> --env.type=aloha_fast ...
+3. encode every frame once (frozen)     lerobot-psg-encode --encoder=<step 2> ...     (presets with "encode")
+4. train the policy on that encoder     lerobot-train --policy.type=psg_jepa --policy.encoder_path=<step 2> ...
+5. evaluate it                          lerobot-eval --policy.path=<step 4> --env.type=aloha_fast ...
 
 and print the success rate. Every command is printed before it runs, so each stage can be rerun by hand.
 
@@ -108,12 +109,22 @@ def main() -> None:
             run([BIN / "lerobot-train", "--policy.type=psg_world_model", *dataset, *flags, *common,
                  f"--output_dir={encoder}"], out / "pretrain.log", timings, "pretrain")
 
+    train_data = dataset
+    if "encode" in preset:  # a frozen encoder: encode every frame once, train the head on those outputs
+        encoded = out / "data_encoded"
+        readout = preset["encode"]["visual_readout"]
+        if not (encoded / "meta" / "psg_encoded.json").is_file():
+            run([BIN / "lerobot-psg-encode", f"--encoder={encoder}", f"--visual_readout={readout}", *dataset,
+                 f"--output_root={encoded}", "--overwrite", f"--device={device}"], out / "encode.log", timings,
+                "encode")
+        train_data = [f"--dataset.repo_id=local/{preset['env']}_encoded", f"--dataset.root={encoded}"]
+
     policy_dir = out / "policy"
     ckpt = policy_dir / "checkpoints" / "last" / "pretrained_model"
     if not (ckpt / "model.safetensors").is_file():
         flags = override(preset["train"], "steps", a.train_steps)
-        run([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *dataset, *flags,
-             *common, f"--output_dir={policy_dir}"], out / "train.log", timings, "train")
+        run([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
+             *flags, *common, f"--output_dir={policy_dir}"], out / "train.log", timings, "train")
 
     results = {}
     evals = [("eval", preset["eval"])]
