@@ -17,7 +17,9 @@ the sim-data notes (mocap placed at ``gripper (x) relpose^-1`` at reset, and a s
 
 from __future__ import annotations
 
+import atexit
 import collections
+import weakref
 from typing import Any, Sequence
 
 import gymnasium as gym
@@ -120,6 +122,22 @@ def proprio_extra(physics) -> dict[str, np.ndarray]:
     }
 
 
+def free_rendering_contexts(physics) -> None:
+    """Free a dm_control physics' EGL/OpenGL contexts now; it makes new ones if it renders again."""
+    with physics._contexts_lock:
+        if physics._contexts:
+            physics._free_rendering_contexts()
+
+
+def _free_at_exit(physics_ref) -> None:
+    physics = physics_ref()
+    if physics is not None:
+        try:
+            free_rendering_contexts(physics)
+        except Exception:  # noqa: BLE001 - at exit, nothing is left to report to
+            pass
+
+
 def make_joint_physics(task: str):
     xml = {"transfer_cube": "bimanual_viperx_transfer_cube.xml", "insertion": "bimanual_viperx_insertion.xml"}
     if task not in xml:
@@ -168,6 +186,7 @@ class FastAlohaEnv(gym.Env):
         self.include_proprio = include_proprio
         self.include_env_state = include_env_state
         self._env = make_joint_physics(task)
+        self._exit_hook = False
         if cheap_shading:
             apply_cheap_shading(self._env.physics)
         # The task string the recorder writes to the dataset: a task-conditioned policy sees the same one at eval.
@@ -197,7 +216,14 @@ class FastAlohaEnv(gym.Env):
 
     def render_camera(self, camera: str, hw: tuple[int, int] | None = None) -> np.ndarray:
         h, w = hw or self.image_hw
-        return self.physics.render(height=h, width=w, camera_id=camera)
+        frame = self.physics.render(height=h, width=w, camera_id=camera)
+        if not self._exit_hook:
+            # dm_control makes the GL context at the first render and registers its own exit hook then; at exit that
+            # hook fails (an EGLError traceback per env, after the tests and after lerobot-eval) unless the context
+            # is already freed. Hooks run last-registered first, so this one, registered after, frees it before.
+            atexit.register(_free_at_exit, weakref.ref(self.physics))
+            self._exit_hook = True
+        return frame
 
     def render(self):
         return self.render_camera("top", self.visualization_hw)
@@ -238,7 +264,7 @@ class FastAlohaEnv(gym.Env):
         return self._format_obs(ts.observation), reward, terminated, False, info
 
     def close(self):
-        pass
+        free_rendering_contexts(self.physics)
 
 
 # ------------------------------------------------------------------------------------------------------------------
