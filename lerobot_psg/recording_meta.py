@@ -27,3 +27,16 @@ def write_recording_meta(root: str | Path, meta: dict) -> None:
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(meta, indent=2))
     tmp.replace(path)  # never a half-written file
+
+
+def recorded_env(root, repo_id: str, known) -> str | None:
+    """Which of the `known` env names a dataset was recorded in: what its recording says (an env whose name starts
+    with a known one counts as it, e.g. ogbench_cube_task -> ogbench_cube), else a known name in its repo id or
+    folder. None when neither tells."""
+    known = sorted(known, key=len, reverse=True)
+    recorded = read_recording_meta(root).get("env")
+    for name in known:
+        if recorded and recorded.startswith(name):
+            return name
+    haystack = f"{repo_id} {root}".lower()
+    return next((name for name in known if name.lower() in haystack), None)

@@ -31,10 +31,12 @@ class GoalEpisode:
 
 
 def detect_env(repo_id: str, root: str, features: dict) -> str:
+    from lerobot_psg.recording_meta import recorded_env
+
+    env = recorded_env(root, repo_id, ("aloha_transfer_cube", "aloha_insertion", "ogbench_cube"))
+    if env is not None:
+        return env
     text = f"{repo_id} {root}".lower()
-    for env in ("aloha_transfer_cube", "aloha_insertion", "ogbench_cube"):
-        if env in text:
-            return env
     if "synthetic_arm" in text or set(features) >= {"observation.state", "observation.ee_pos", "action"} and \
             features["action"]["shape"][0] == 2:
         return "planar_arm"

@@ -80,19 +80,11 @@ def sim_target_sets() -> tuple[dict, dict]:
 
 
 def detect_env(table: FrameTable, repo_id: str) -> str | None:
-    """The recorded env a dataset came from: what its recording says (meta/psg_recording.json), else matched on
-    its repo id or root folder."""
-    from lerobot_psg.recording_meta import read_recording_meta
+    """The recorded env whose named probe targets fit this dataset (None: use the generic ones)."""
+    from lerobot_psg.recording_meta import recorded_env
 
     single, _ = sim_target_sets()
-    recorded = read_recording_meta(table.root).get("env")
-    if recorded in single:
-        return recorded
-    haystack = f"{repo_id} {table.root}".lower()
-    for env in sorted(single, key=len, reverse=True):
-        if env.lower() in haystack:
-            return env
-    return None
+    return recorded_env(table.root, repo_id, single)
 
 
 def generic_targets(table: FrameTable) -> tuple[list[Target], list[Target]]:

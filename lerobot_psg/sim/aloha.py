@@ -33,14 +33,14 @@ from gym_aloha.tasks.sim_end_effector import InsertionEndEffectorTask, TransferC
 from gym_aloha.utils import sample_box_pose, sample_insertion_pose
 from gymnasium import spaces
 
-from lerobot_psg.sim.features import ENV_SPECS
+from lerobot_psg.sim.features import ALOHA_ARM_JOINT_IDX as ARM_JOINT_IDX
+from lerobot_psg.sim.features import ALOHA_CAMERAS, ENV_SPECS
+from lerobot_psg.sim.renderer_cache import apply_cheap_shading as shade_cheaply
 
-ALOHA_CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
 ALOHA_TASKS = ("transfer_cube", "insertion")
 FPS = 50
 # Tool point (the mocap point of the EE variant) in the gripper_link frame, for both arms (from the weld relpose).
 TOOL_OFFSET = np.array([0.1347, 0.0, -0.002])
-ARM_JOINT_IDX = [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12]
 GRIPPER_IDX = [6, 13]
 STIFF_WELD_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
 # Normalised gripper position at START_ARM_POSE (finger slide 0.02239).
@@ -65,8 +65,7 @@ def image_hw(image_size: int | Sequence[int]) -> tuple[int, int]:
 
 def apply_cheap_shading(physics) -> None:
     """No shadows, no multisampling. Must be called before the first render of this physics."""
-    physics.model.light_castshadow[:] = 0
-    physics.model.vis.quality.offsamples = 0
+    shade_cheaply(physics.model)
 
 
 def object_pose(task: str, seed: int | None) -> np.ndarray:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from lerobot_psg.sim.renderer_cache import close_cached_renderers
+from lerobot_psg.sim.renderer_cache import apply_cheap_shading, close_cached_renderers
 
 ARM_JOINTS = [
     "robot0:shoulder_pan_joint",
@@ -38,8 +38,7 @@ class FetchRecorderEnv:
         self.u = self.env.unwrapped
         self.model, self.data = self.u.model, self.u.data
         if cheap_shading:  # before the first render
-            self.model.light_castshadow[:] = 0
-            self.model.vis.quality.offsamples = 0
+            apply_cheap_shading(self.model)
         self.hw = (h, w)
         self._renderer = None
         self._mujoco = mujoco

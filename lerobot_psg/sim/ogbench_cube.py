@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_psg.sim.renderer_cache import close_cached_renderers
+from lerobot_psg.sim.renderer_cache import apply_cheap_shading, close_cached_renderers
 
 CAMERA = "front"  # our name for OGBench's pixel camera ("front_pixels")
 N_TASKS = 5
@@ -40,8 +40,7 @@ def make_cube_env(mode: str, image_size: int, cheap_shading: bool = True, termin
     # Warm-up reset compiles the model; then switch shading and rebuild the renderer.
     env.reset(seed=0, options={"task_id": 1} if mode == "task" else None)
     if cheap_shading:
-        env._model.light_castshadow[:] = 0
-        env._model.vis.quality.offsamples = 0
+        apply_cheap_shading(env._model)
         if env._renderer is not None:
             env._renderer.close()
             env._renderer = None

@@ -1,6 +1,14 @@
-"""Recorder envs are cached per (mode, size) and own a MuJoCo renderer; close those GL contexts at exit."""
+"""Rendering settings and GL cleanup shared by the sims: "cheap shading", and closing the renderers of cached
+recorder envs at exit."""
 
 from __future__ import annotations
+
+
+def apply_cheap_shading(model) -> None:
+    """No shadows, no multisampling: the fast envs' look (and speed). `model` is a MuJoCo MjModel (raw or
+    dm_control's wrapper); call it before the first render."""
+    model.light_castshadow[:] = 0
+    model.vis.quality.offsamples = 0
 
 
 def close_cached_renderers(cache: dict) -> None:
