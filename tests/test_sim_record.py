@@ -51,7 +51,7 @@ def test_tiny_aloha_dataset(tiny_aloha):
 
 def test_probe_targets_point_at_dataset_keys():
     for env, groups in {**PROBE_TARGETS, **PAIR_TARGETS}.items():
-        feats = dataset_features(env, (8, 8), ENV_SPECS[env].cameras[:1])
+        feats = dataset_features(env, (8, 8), ENV_SPECS[env].cameras[:1], env_state=True)
         for group, (key, idx) in groups.items():
             assert key in feats, (env, group, key)
             if idx is not None:
@@ -120,18 +120,28 @@ def test_crashed_episode_is_never_written(tmp_path, monkeypatch):
     assert ds.num_episodes == 2 and len(ds) == 100
 
 
-def test_the_recording_carries_the_object_pose_and_its_own_facts(tiny_aloha):
+def test_the_object_pose_is_recorded_only_when_asked(tiny_aloha, tmp_path):
+    from lerobot_psg.sim.aloha import object_pose
+
+    # By default not: stock policies (ACT) read observation.environment_state whenever a dataset has it.
+    assert "observation.environment_state" not in _load(tiny_aloha, "local/aloha_transfer_cube").features
+    root = record_dataset("aloha_transfer_cube", 1, tmp_path / "es", image_size=32, episode_length=20,
+                          require_success=False, env_state=True, progress=False)
+    ds = _load(root, "local/aloha_transfer_cube")
+    # It is the cube's free-joint pose; at reset, where the env put it.
+    np.testing.assert_allclose(ds[0]["observation.environment_state"].numpy()[:2],
+                               object_pose("transfer_cube", 0)[:2], atol=1e-4)
+    with pytest.raises(ValueError, match="drop --env_state"):
+        record_dataset("fetch_pick_place", 1, tmp_path / "f", env_state=True)
+
+
+def test_the_recording_carries_its_own_facts(tiny_aloha):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy
 
     from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
     from lerobot_psg.recording_meta import read_recording_meta
-    from lerobot_psg.sim.aloha import object_pose
 
-    ds = _load(tiny_aloha, "local/aloha_transfer_cube")
-    # observation.environment_state is the cube's free-joint pose; at reset it is where the env put it.
-    np.testing.assert_allclose(ds[0]["observation.environment_state"].numpy()[:2],
-                               object_pose("transfer_cube", 0)[:2], atol=1e-4)
     facts = read_recording_meta(tiny_aloha)
     assert facts["joint_indices"] == JOINT_INDICES["aloha_transfer_cube"]
     assert facts["default_camera"] == "observation.images.top"

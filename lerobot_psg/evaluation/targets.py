@@ -108,6 +108,9 @@ def resolve_targets(table: FrameTable, repo_id: str, probe_set: str, single_spec
         single, pair = generic_targets(table)
     elif probe_set in sim_single:
         single, pair = _from_sim_table(sim_single[probe_set]), _from_sim_table(sim_pair.get(probe_set, {}))
+        # Named targets the recording left out (the object pose is optional) are skipped, not an error.
+        single = [t for t in single if t.key in table.features]
+        pair = [t for t in pair if t.key in table.features]
     else:
         known = ["auto", "generic", *sorted(sim_single)]
         raise ValueError(f"unknown probe_set {probe_set!r}; choose one of {known}")

@@ -56,11 +56,9 @@ class PSGJEPAPolicy(PreTrainedPolicy):
                 config.task_names = [str(t) for t in dataset_meta.tasks.index]
 
         pretrained_encoder = None
-        if not config.cameras:
-            pass  # a state-only policy has no encoder to load
-        elif config.encoder_path is not None and load_encoder_weights:
+        if config.cameras and config.encoder_path is not None and load_encoder_weights:
             pretrained_encoder = _load_pretrained_encoder(config)
-        elif config.embed_dim is None:
+        elif config.cameras and config.embed_dim is None:
             raise ValueError(
                 "this psg_jepa config has encoder_path set but no encoder geometry (embed_dim etc.), so the "
                 "encoder can be neither rebuilt nor loaded. Build the policy with load_encoder_weights=True, or "

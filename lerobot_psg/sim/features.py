@@ -202,8 +202,11 @@ PAIR_TARGETS["aloha_insertion"] = dict(PAIR_TARGETS["aloha_transfer_cube"])
 PAIR_TARGETS["ogbench_cube_task"] = dict(PAIR_TARGETS["ogbench_cube"])
 
 
-def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ...]) -> dict[str, dict]:
-    """LeRobotDataset ``features`` for ``env`` (images as video)."""
+def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ...],
+                     env_state: bool = False) -> dict[str, dict]:
+    """LeRobotDataset ``features`` for ``env`` (images as video). ``env_state`` adds the object pose(s) as
+    observation.environment_state; it is off by default because stock LeRobot policies (ACT, Diffusion) read that
+    key whenever a dataset has it, and a policy trained on the true object pose cannot run from pixels."""
     spec = ENV_SPECS[env]
     h, w = image_hw
     feats: dict[str, dict] = {}
@@ -216,7 +219,7 @@ def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ..
     feats["observation.state"] = {"dtype": "float32", "shape": (len(spec.state_names),), "names": spec.state_names}
     for key, names in spec.extra.items():
         feats[f"observation.{key}"] = {"dtype": "float32", "shape": (len(names),), "names": names}
-    if spec.env_state_names:
+    if env_state and spec.env_state_names:
         feats[ENV_STATE_KEY] = {"dtype": "float32", "shape": (len(spec.env_state_names),),
                                 "names": spec.env_state_names}
     feats["action"] = {"dtype": "float32", "shape": (len(spec.action_names),), "names": spec.action_names}

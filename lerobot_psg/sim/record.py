@@ -94,6 +94,7 @@ def record_dataset(
     max_attempts: int | None = None,
     progress: bool = True,
     require_success: bool = True,
+    env_state: bool = False,
 ) -> Path:
     """Record ``num_episodes`` successful episodes of ``env`` into a LeRobotDataset at ``root``; returns ``root``.
 
@@ -130,7 +131,10 @@ def record_dataset(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    features = dataset_features(env, image_hw, cameras)
+    if env_state and not spec.env_state_names:
+        raise ValueError(f"{env} has no object pose to record as observation.environment_state (only the ALOHA "
+                         "tasks do); drop --env_state")
+    features = dataset_features(env, image_hw, cameras, env_state)
     t0 = time.time()
     ds = LeRobotDataset.create(
         repo_id=repo_id,
@@ -158,7 +162,7 @@ def record_dataset(
                 if "error" in ep:
                     errors[seed] = ep["error"]
             if "frames" in ep and (ep.get("success") or not require_success):
-                frames = ep["frames"]
+                frames = {k: v for k, v in ep["frames"].items() if k in features}  # e.g. without the env state
                 n = len(frames["action"])
                 try:
                     for t in range(n):
@@ -194,6 +198,7 @@ def record_dataset(
         # What consumers would otherwise be told by hand (psg_world_model reads these as its defaults).
         "default_camera": f"observation.images.{cameras[0]}",
         "joint_indices": list(spec.joint_indices),
+        "env_state": env_state,
         "cheap_shading": cheap_shading,
         "episode_length": length,
         "randomize": randomize,
@@ -233,6 +238,9 @@ def main(argv: Sequence[str] | None = None) -> None:
                    help="also write complete but unsuccessful episodes (for truncated test fixtures)")
     p.add_argument("--randomize", nargs="?", const=True, default=False, type=_bool,
                    help="randomize the expert's waypoints per seed (ALOHA)")
+    p.add_argument("--env_state", nargs="?", const=True, default=False, type=_bool,
+                   help="also record the object pose(s) as observation.environment_state (ALOHA). Off by default: "
+                        "stock policies such as ACT read that key whenever it exists, and then need it at eval")
     a = p.parse_args(argv)
     if a.env not in ENV_SPECS:
         p.error(f"unknown env {a.env!r}; valid envs: {', '.join(ENV_NAMES)}")
@@ -252,6 +260,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             repo_id=a.repo_id,
             randomize=a.randomize,
             require_success=not a.keep_failed,
+            env_state=a.env_state,
         )
     except (ValueError, FileExistsError) as e:
         print(f"lerobot-psg-record: error: {e}", file=sys.stderr)
