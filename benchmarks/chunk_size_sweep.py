@@ -137,7 +137,7 @@ def main() -> None:
 
     cache_file = out / "inputs_cache.pt"  # reused by a rerun with the same encoder and dataset
     key = {"encoder": str(Path(args.encoder).resolve()), "dataset": str(Path(args.dataset_root).resolve())}
-    cached = torch.load(cache_file) if cache_file.is_file() else None
+    cached = torch.load(cache_file, weights_only=False) if cache_file.is_file() else None  # our own file
     if cached is not None and cached["key"] == key:
         cache = cached["tensors"]
     else:
