@@ -111,13 +111,19 @@ def test_recorded_datasets_get_the_named_default_groups():
     from lerobot_psg.sim.features import PAIR_TARGETS, PROBE_TARGETS, dataset_features
 
     for env in ("aloha_transfer_cube", "ogbench_cube"):
-        feats = {k: {**v, "shape": list(v["shape"])} for k, v in dataset_features(env, (8, 8), ("top",)).items()}
+        feats = {k: {**v, "shape": list(v["shape"])}
+                 for k, v in dataset_features(env, (8, 8), ("top",), env_state=True).items()}
         table = FrameTable(root=Path(f"/data/{env}"), features=feats, stats={}, camera_key="observation.images.top",
                            episode=np.zeros(1, int), frame_index=np.zeros(1, int))
         single, pair, name = resolve_targets(table, f"local/{env}", "auto", None, None)
         assert name == env
         assert [t.name for t in single] == list(PROBE_TARGETS[env])
         assert [t.name for t in pair] == list(PAIR_TARGETS[env])
+        # Recorded without --env_state, the object pose target is skipped, and nothing else.
+        table.features = {k: v for k, v in feats.items() if k != "observation.environment_state"}
+        single, _, _ = resolve_targets(table, f"local/{env}", "auto", None, None)
+        expected = [n for n, (key, _) in PROBE_TARGETS[env].items() if key != "observation.environment_state"]
+        assert [t.name for t in single] == expected
     # Any other dataset: generic groups from its own keys.
     table.root, feats = Path("/data/other"), {"observation.state": {"dtype": "float32", "shape": [3]},
                                               "action": {"dtype": "float32", "shape": [3]}}

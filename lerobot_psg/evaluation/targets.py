@@ -70,6 +70,9 @@ def _from_sim_table(table: dict) -> list[Target]:
     return [Target(name, key, None if idx is None else tuple(int(i) for i in idx)) for name, (key, idx) in table.items()]
 
 
+OPTIONAL_TARGET_KEY = "observation.environment_state"  # LeRobot's OBS_ENV_STATE
+
+
 def sim_target_sets() -> tuple[dict, dict]:
     """PROBE_TARGETS / PAIR_TARGETS of the recorded envs, or empty dicts while `lerobot_psg.sim.features` is absent."""
     try:
@@ -108,9 +111,8 @@ def resolve_targets(table: FrameTable, repo_id: str, probe_set: str, single_spec
         single, pair = generic_targets(table)
     elif probe_set in sim_single:
         single, pair = _from_sim_table(sim_single[probe_set]), _from_sim_table(sim_pair.get(probe_set, {}))
-        # Named targets the recording left out (the object pose is optional) are skipped, not an error.
-        single = [t for t in single if t.key in table.features]
-        pair = [t for t in pair if t.key in table.features]
+        # The object pose is recorded only on request (lerobot-psg-record --env_state): without it, skip its target.
+        single = [t for t in single if t.key in table.features or t.key != OPTIONAL_TARGET_KEY]
     else:
         known = ["auto", "generic", *sorted(sim_single)]
         raise ValueError(f"unknown probe_set {probe_set!r}; choose one of {known}")
