@@ -152,7 +152,7 @@ class PSGJEPAPolicy(PreTrainedPolicy):
         """The chunk for a batch of camera frames, or of a `lerobot-psg-encode` dataset's encoder outputs."""
         encoded = [encoded_key(k) for k in self.config.cameras]
         if encoded and all(k in batch for k in encoded):
-            images, state, env_state, task_ids = self._model_inputs(batch, with_images=False)
+            _, state, env_state, task_ids = self._model_inputs(batch, with_images=False)
             return self.model.decode(self._encoded_visual(batch, encoded), state, env_state, task_ids)
         return self.model(*self._model_inputs(batch))
 
