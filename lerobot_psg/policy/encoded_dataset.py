@@ -54,10 +54,28 @@ def read_encoded_meta(root) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-@torch.no_grad()
 def encoder_outputs(encoder, output: str, images: torch.Tensor) -> torch.Tensor:
-    """(N, C, H, W) frames -> (N, D) latents or (N, 1 + P, embed_dim) tokens: what `PSGJEPA.encode` computes."""
+    """What a policy readout reads of the encoder: (..., C, H, W) frames -> (..., D) latents ("latent") or
+    (..., 1 + P, embed_dim) ViT tokens ("tokens"). `PSGJEPA.encode` computes exactly this per camera."""
     return encoder.tokens(images) if output == "tokens" else encoder(images)
+
+
+@torch.no_grad()
+def encode_table(encoder, output: str, table, cameras: list[str], repo_id: str, batch_size: int = 128,
+                 dtype: torch.dtype = torch.float32, device: str = "cpu", progress: bool = True) -> torch.Tensor:
+    """`encoder_outputs` of every frame of `table` (an `evaluation.dataset.FrameTable`), per camera:
+    (N, cameras, ...). The images go in as stored: the encoder resizes and normalizes them itself."""
+    from lerobot_psg.evaluation.dataset import iterate_images
+
+    per_camera = []
+    for cam in cameras:
+        chunks = []
+        for images in tqdm(iterate_images(replace(table, camera_key=cam), repo_id, batch_size=batch_size),
+                           total=-(-len(table) // batch_size), desc=f"encoding {cam}", unit="batch",
+                           disable=not progress):
+            chunks.append(encoder_outputs(encoder, output, images.to(device)).to("cpu", dtype))
+        per_camera.append(torch.cat(chunks))
+    return torch.stack(per_camera, dim=1)
 
 
 def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, root: str | Path, output_root: Path,
@@ -67,7 +85,7 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
     """Encode every frame of the source dataset (selected episodes) and write the encoded dataset."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
-    from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
+    from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
     from lerobot_psg.pretrain.loading import load_encoder, read_checkpoint
 
     if visual_readout not in READOUT_OUTPUT:
@@ -91,19 +109,15 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
     numeric = [k for k, f in source.features.items()
                if f["dtype"] not in ("image", "video", "string") and k not in BOOKKEEPING]
 
-    probe = encoder_outputs(encoder, output, torch.zeros(1, *_chw(source.features[cameras[0]]), device=device))
+    with torch.no_grad():
+        probe = encoder_outputs(encoder, output, torch.zeros(1, *_chw(source.features[cameras[0]]), device=device))
     features = {k: dict(source.features[k]) for k in numeric}
     for cam in cameras:
         features[encoded_key(cam)] = {"dtype": "float32", "shape": (int(probe[0].numel()),), "names": None}
 
     t0 = time.time()
-    per_camera = {}
-    for cam in cameras:
-        chunks = []
-        for images in tqdm(iterate_images(replace(table, camera_key=cam), repo_id, batch_size=batch_size),
-                           total=-(-len(table) // batch_size), desc=f"encoding {cam}", unit="batch"):
-            chunks.append(encoder_outputs(encoder, output, images.to(device)).flatten(1).float().cpu().numpy())
-        per_camera[cam] = np.concatenate(chunks)
+    encoded = encode_table(encoder, output, table, cameras, repo_id, batch_size, device=device).flatten(2).numpy()
+    per_camera = {cam: encoded[:, i] for i, cam in enumerate(cameras)}
     columns = {k: table.column(k).astype(np.float32) for k in numeric}
     tasks = source.episodes["tasks"]
 

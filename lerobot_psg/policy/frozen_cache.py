@@ -10,7 +10,7 @@ optimizer and schedule presets) at a fraction of the cost: no video decoding and
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
+from lerobot_psg.policy.encoded_dataset import READOUT_OUTPUT, encode_table
 from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy, chunk_l1_loss
 
 
@@ -58,26 +59,14 @@ def cache_inputs(policy: PSGJEPAPolicy, preprocessor, table, repo_id: str, batch
 def encode_frames(policy: PSGJEPAPolicy, table, repo_id: str, batch_size: int = 128,
                   visual_dtype: torch.dtype = torch.float32, progress: bool = True) -> Tensor | None:
     """`PSGJEPA.encode` of every frame, for each of the policy's cameras: (N, cameras, ...); None without cameras."""
-    from lerobot_psg.evaluation.dataset import iterate_images
-
     cfg = policy.config
     if not cfg.cameras:
         return None
     if not cfg.freeze_encoder:
         raise ValueError("cached encoder inputs are only valid for a frozen encoder (--policy.freeze_encoder=true)")
     policy.eval()
-    per_camera = []
-    for camera in cfg.cameras:
-        chunks = []
-        batches = iterate_images(replace(table, camera_key=camera), repo_id, batch_size=batch_size)
-        for images in tqdm(batches, total=-(-len(table) // batch_size), desc=f"encoding {camera}", unit="batch",
-                           disable=not progress):
-            # One frame per call: (B, 1 camera, 1 frame, ...). The preprocessor leaves images as they are
-            # (VISUAL = IDENTITY); the encoder resizes and normalizes them itself.
-            out = policy.model.encode([images.to(cfg.device)[:, None]])
-            chunks.append(out[:, 0, 0].to("cpu", visual_dtype))
-        per_camera.append(torch.cat(chunks))
-    return torch.stack(per_camera, dim=1)
+    return encode_table(policy.model.encoder, READOUT_OUTPUT[cfg.visual_readout], table, cfg.cameras, repo_id,
+                        batch_size, visual_dtype, cfg.device, progress)
 
 
 def normalized_columns(policy: PSGJEPAPolicy, preprocessor, table) -> dict:

@@ -25,7 +25,8 @@ from lerobot.utils.device_utils import resolve_safetensors_device
 
 from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
-from lerobot_psg.policy.encoded_dataset import ENCODED_PREFIX, camera_key, encoded_key, read_encoded_meta
+from lerobot_psg.policy.encoded_dataset import (ENCODED_PREFIX, READOUT_OUTPUT, camera_key, encoded_key,
+                                                encoder_outputs, read_encoded_meta)
 from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector, SpatialAttentionPool
 from lerobot_psg.world_model.config import ENCODER_GEOMETRY_FIELDS, WorldModelConfig
 from lerobot_psg.world_model.encoder import ImageEncoder
@@ -273,8 +274,8 @@ class PSGJEPA(nn.Module):
         frozen = self.config.freeze_encoder
         with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
             # One call per camera: cameras may differ in resolution; the encoder resizes each itself.
-            fn = self.encoder.tokens if self.readout is not None else self.encoder
-            return torch.stack([fn(x) for x in images], dim=1)
+            output = READOUT_OUTPUT[self.config.visual_readout]
+            return torch.stack([encoder_outputs(self.encoder, output, x) for x in images], dim=1)
 
     def forward(self, images: list[Tensor], state: Tensor | None = None, env_state: Tensor | None = None,
                 task_ids: Tensor | None = None) -> Tensor:
