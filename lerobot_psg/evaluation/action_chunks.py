@@ -1,13 +1,15 @@
-"""The world model's action layout, reproduced from `PSGWorldModelPolicy._tensors` for evaluation code.
+"""Actions as lerobot-train feeds them to the world model, rebuilt from a dataset's columns for evaluation code.
 
-lerobot-train feeds `action` normalized with the dataset's MEAN_STD statistics ((a - mean) / (std + 1e-8)),
-sampled at env steps t, t+1, ..., t+(C*f)-1, and reshapes (C*f, A) -> (C, f*A): model step i sees the f raw
-actions a_{t+i*f} .. a_{t+i*f+f-1}, concatenated in time order. Observation frames are f env steps apart.
+lerobot-train normalizes `action` with the dataset's MEAN_STD statistics ((a - mean) / (std + 1e-8)) and groups
+a window's env-step actions into one chunk per model step; the window's layout has its one home in
+`lerobot_psg.world_model.window`.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from lerobot_psg.world_model.window import action_offsets, chunk_actions
 
 LEROBOT_NORM_EPS = 1e-8  # lerobot.processor.normalize_processor's epsilon for MEAN_STD
 
@@ -21,12 +23,13 @@ def unnormalize(actions: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.nd
 
 
 def action_chunks(actions: np.ndarray, starts: np.ndarray, num_chunks: int, frameskip: int) -> np.ndarray:
-    """(N, A) per-frame actions, (B,) start positions -> (B, num_chunks, frameskip * A)."""
-    starts = np.asarray(starts)
-    steps = starts[:, None] + np.arange(num_chunks * frameskip)[None]  # (B, num_chunks * f)
-    return actions[steps].reshape(len(starts), num_chunks, frameskip * actions.shape[1])
+    """(N, A) per-frame actions, (B,) window starts -> (B, num_chunks, frameskip * A): the action chunks of windows
+    of num_chunks + 1 frames starting there."""
+    steps = np.asarray(starts)[:, None] + np.asarray(action_offsets(num_chunks + 1, frameskip))[None]
+    return chunk_actions(actions[steps], frameskip)
 
 
-def split_chunk(chunk: np.ndarray, frameskip: int) -> np.ndarray:
-    """(frameskip * A,) -> (frameskip, A): the env-step actions of one model step, in execution order."""
-    return chunk.reshape(frameskip, -1)
+def split_chunk(chunk: np.ndarray, steps: int) -> np.ndarray:
+    """(steps * A,) -> (steps, A): a flat chunk of env-step actions (a GC-IDM planner's output), in execution
+    order."""
+    return chunk.reshape(steps, -1)

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from lerobot_psg.evaluation.action_chunks import action_chunks
+from lerobot_psg.world_model.window import frame_offsets, window_span
 
 
 def segment_starts(episode: np.ndarray, span: int, num_segments: int, seed: int = 0) -> np.ndarray:
@@ -27,7 +28,7 @@ def segment_starts(episode: np.ndarray, span: int, num_segments: int, seed: int 
 
 def segment_frames(starts: np.ndarray, num_frames: int, frameskip: int) -> np.ndarray:
     """(B, num_frames) positions of the model frames of each segment (f env steps apart)."""
-    return np.asarray(starts)[:, None] + frameskip * np.arange(num_frames)[None]
+    return np.asarray(starts)[:, None] + np.asarray(frame_offsets(num_frames, frameskip))[None]
 
 
 @torch.no_grad()
@@ -44,10 +45,10 @@ def rollout_mse(model, latents: torch.Tensor, actions: torch.Tensor, context: in
 
 def prepare_segments(episode: np.ndarray, actions_norm: np.ndarray, context: int, horizon: int, frameskip: int,
                      num_segments: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(starts (B,), frame positions (B, C+H), action chunks (B, C+H-1, f*A)) for one world model's layout."""
+    """(starts (B,), frame positions (B, C+H), action chunks (B, C+H-1, f*A)): windows of C+H frames in the world
+    model's layout (world_model/window.py), each inside one episode."""
     steps = context + horizon
-    # The last frame sits at t + (C+H-1)*f; its own action chunk is never used.
-    starts = segment_starts(episode, (steps - 1) * frameskip, num_segments, seed)
+    starts = segment_starts(episode, window_span(steps, frameskip), num_segments, seed)
     frames = segment_frames(starts, steps, frameskip)
     chunks = action_chunks(actions_norm, starts, steps - 1, frameskip)
     return starts, frames, chunks

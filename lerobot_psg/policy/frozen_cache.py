@@ -86,7 +86,11 @@ def normalized_columns(policy: PSGJEPAPolicy, preprocessor, table) -> dict:
 def head_batch(cache: CachedInputs, bounds: tuple[Tensor, Tensor], t: Tensor, frame_gap: int, chunk_size: int):
     """What lerobot-train feeds psg_jepa for frames t, from the cache: the (earlier, current) encoder outputs with
     the earlier frame clamped at the episode start (LeRobot's padded window), the current state and env state,
-    the action chunk and its padding mask (past the episode's end)."""
+    the action chunk and its padding mask (past the episode's end).
+
+    This is psg_jepa's window (PSGJEPAConfig's delta indices: frames -frame_gap and 0, actions 0..chunk_size-1, one
+    env step each), not the world model's (lerobot_psg/world_model/window.py: T frames frameskip apart, actions
+    grouped per model step); the two share no offsets, so each is stated where its model is."""
     first, last = bounds
     earlier = torch.maximum(t - frame_gap, first[t])
     visual = None

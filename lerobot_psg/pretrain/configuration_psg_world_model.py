@@ -13,6 +13,7 @@ from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.presets import adamw_preset, cosine_warmup_preset, encoder_normalization_mapping
 from lerobot_psg.world_model.config import (GEOMETRY_FIELDS, SIZE_PRESETS, WorldModelConfig, load_variant,
                                             variant_names)
+from lerobot_psg.world_model.window import action_offsets, frame_offsets, window_span
 
 
 @PreTrainedConfig.register_subclass("psg_world_model")
@@ -89,11 +90,11 @@ class PSGWorldModelConfig(PreTrainedConfig):
     # --- what LeRobot asks of a policy config -------------------------------------------------------------
     @property
     def observation_delta_indices(self) -> list[int]:
-        return [i * self.frameskip for i in range(self.num_frames)]
+        return frame_offsets(self.num_frames, self.frameskip)
 
     @property
     def action_delta_indices(self) -> list[int]:
-        return list(range((self.num_frames - 1) * self.frameskip))
+        return action_offsets(self.num_frames, self.frameskip)
 
     @property
     def reward_delta_indices(self) -> None:
@@ -102,7 +103,7 @@ class PSGWorldModelConfig(PreTrainedConfig):
     @property
     def drop_n_last_frames(self) -> int:
         # Never sample a window that runs past its episode's end: no padded frame reaches any loss term.
-        return (self.num_frames - 1) * self.frameskip
+        return window_span(self.num_frames, self.frameskip)
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return adamw_preset(self)

@@ -16,6 +16,7 @@ from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConf
 from lerobot_psg.recording_meta import RECORDING_FILE, read_recording_meta
 from lerobot_psg.pretrain.statistics import delta_q_statistics, episode_lengths
 from lerobot_psg.world_model.model import WorldModel
+from lerobot_psg.world_model.window import chunk_actions
 
 logger = logging.getLogger(__name__)
 
@@ -101,9 +102,7 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
         if images.ndim != 5:
             raise ValueError(f"expected {cfg.camera_key} of shape (B, T, C, H, W) from the dataset's delta "
                              f"timestamps, got {tuple(images.shape)}")
-        b = images.shape[0]
-        c = cfg.num_frames - 1
-        actions = batch["action"].reshape(b, c, cfg.frameskip * batch["action"].shape[-1])
+        actions = chunk_actions(batch["action"], cfg.frameskip)  # (B, T-1, f*A): the window's action chunks
         # LeRobot returns 1-element features (e.g. a gripper opening) without their feature axis: restore it.
         state = torch.cat([batch[k] if batch[k].ndim == 3 else batch[k].unsqueeze(-1) for k in cfg.state_keys],
                           dim=-1)

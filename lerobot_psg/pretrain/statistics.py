@@ -8,6 +8,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from lerobot_psg.world_model.window import frame_offsets
+
 
 def read_columns(root: Path, columns: list[str]) -> dict[str, np.ndarray]:
     """Read columns of a LeRobotDataset v3 (all data/chunk-*/file-*.parquet files) into arrays, in frame order."""
@@ -46,8 +48,7 @@ def delta_q_statistics(root: Path, state_key: str, joint_indices: list[int] | No
         q = q[:, joint_indices]
     episodes = cols["episode_index"]
     means, stds = [], []
-    for k in range(1, num_frames):
-        gap = k * frameskip
+    for k, gap in enumerate(frame_offsets(num_frames, frameskip)[1:], start=1):  # frame k of the window vs frame 0
         deltas = [q[episodes == e][gap:] - q[episodes == e][:-gap] for e in np.unique(episodes)
                   if (episodes == e).sum() > gap]
         if not deltas:
