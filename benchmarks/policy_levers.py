@@ -64,7 +64,7 @@ def cached_inputs(a, policy, pre, table):
             visual = encode_frames(policy, table, REPO_ID, visual_dtype=torch.float16)
             path.parent.mkdir(parents=True, exist_ok=True)
             torch.save(visual, path)
-    return CachedInputs(visual=visual, **normalized_columns(policy, pre, table))
+    return CachedInputs(visual=visual, **normalized_columns(policy.config, pre, table))
 
 
 @torch.no_grad()

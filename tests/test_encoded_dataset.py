@@ -47,10 +47,10 @@ def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthet
     meta = json.loads((tmp_path / "enc" / "meta" / "psg_encoded.json").read_text())
     assert meta["visual_readout"] == readout and list(meta["cameras"]) == ["observation.images.top"]
 
-    def policy_on(root):
+    def policy_on(root, preload=False):
         cfg = PSGJEPAConfig(encoder_path=str(encoder_ckpt), freeze_encoder=True, visual_readout=readout,
                             readout_queries=2, readout_value_dim=4, chunk_size=4, n_action_steps=4,
-                            head_hidden_dim=32, device="cpu")
+                            head_hidden_dim=32, preload_encoded=preload, device="cpu")
         ds_meta = LeRobotDatasetMetadata(REPO_ID, root=root)
         torch.manual_seed(0)
         policy = make_policy(cfg, ds_meta=ds_meta)
@@ -68,13 +68,21 @@ def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthet
     image_batch = image_pre(default_collate([image_ds[i] for i in idx]))
     enc_batch = enc_pre(default_collate([enc_ds[i] for i in idx]))
     assert "observation.images.top" not in enc_batch
-    enc_policy.load_state_dict(image_policy.state_dict())
-    for p in (image_policy, enc_policy):
+    # Preloaded: the dataset returns single rows (no delta-timestamp windows), the policy builds the windows.
+    pre_policy, pre_pre, pre_ds = policy_on(tmp_path / "enc", preload=True)
+    assert pre_ds.delta_timestamps is None
+    pre_batch = pre_pre(default_collate([pre_ds[i] for i in idx]))
+    assert pre_batch["action"].shape == (len(idx), 2)  # one row: the window is not the dataset's any more
+    for p in (enc_policy, pre_policy):
+        p.load_state_dict(image_policy.state_dict())
+    for p in (image_policy, enc_policy, pre_policy):
         p.train()
     with torch.no_grad():
         loss_images, _ = image_policy.forward(image_batch)
         loss_encoded, _ = enc_policy.forward(enc_batch)
+        loss_preloaded, _ = pre_policy.forward(pre_batch)
     assert torch.allclose(loss_images, loss_encoded, atol=1e-5)
+    assert torch.allclose(loss_images, loss_preloaded, atol=1e-5)
 
 
 def test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy(encoder_ckpt, synthetic_dataset, tmp_path):
@@ -93,12 +101,21 @@ def test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy(encoder_ckpt
     res = subprocess.run(args + ["--policy.visual_readout=patches", f"--output_dir={tmp_path / 'run'}"],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
-    ckpt = tmp_path / "run" / "checkpoints" / "last" / "pretrained_model"
-    policy = PSGJEPAPolicy.from_pretrained(ckpt)
-    assert policy.config.cameras == ["observation.images.top"]
-    frames = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.state": torch.zeros(1, 2)}
-    assert policy.select_action(frames).shape == (1, 2)
+    preloaded = subprocess.run(args + ["--policy.visual_readout=patches", "--policy.preload_encoded=true",
+                                       f"--output_dir={tmp_path / 'preloaded'}"],
+                               capture_output=True, text=True, timeout=600)
+    assert preloaded.returncode == 0, preloaded.stderr[-3000:]
+    for run in ("run", "preloaded"):
+        policy = PSGJEPAPolicy.from_pretrained(tmp_path / run / "checkpoints" / "last" / "pretrained_model")
+        assert policy.config.cameras == ["observation.images.top"]
+        frames = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.state": torch.zeros(1, 2)}
+        assert policy.select_action(frames).shape == (1, 2)
     assert LeRobotDatasetMetadata(REPO_ID, root=tmp_path / "enc").total_episodes == 4
+    # On the image dataset there is nothing to preload: the error names the command that makes it.
+    images = subprocess.run(args[:8] + [f"--dataset.root={synthetic_dataset}", *args[9:],
+                                        "--policy.preload_encoded=true", f"--output_dir={tmp_path / 'img'}"],
+                            capture_output=True, text=True, timeout=600)
+    assert images.returncode != 0 and "lerobot-psg-encode" in images.stderr
 
 
 def test_encode_refuses_an_existing_output_and_an_unknown_camera(encoder_ckpt, synthetic_dataset, tmp_path):

@@ -58,6 +58,10 @@ class PSGJEPAConfig(PreTrainedConfig):
         temporal_ensemble_coeff: ACT's temporal ensembling (None: off). A chunk is predicted at every step and
             each executed action is the exp(-coeff * i)-weighted mean of every prediction made for that step
             (i = 0 the oldest; ACT uses 0.01). Needs n_action_steps=1.
+        preload_encoded: training on a `lerobot-psg-encode` dataset, load its encoder outputs, state and actions
+            into memory once and build every training window (earlier frame, action chunk, padding) from them by
+            frame index. The dataset then returns one row per sample instead of LeRobot's per-key window queries
+            (about 7 ms per key and sample: a step at batch 64 took about a second). Same batches, same loss.
     """
 
     # Encoder
@@ -97,6 +101,9 @@ class PSGJEPAConfig(PreTrainedConfig):
     head_num_blocks: int = 4
     head_dropout: float = 0.0
     temporal_ensemble_coeff: float | None = None
+
+    # Training data
+    preload_encoded: bool = False
 
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=encoder_normalization_mapping)
 
@@ -140,6 +147,9 @@ class PSGJEPAConfig(PreTrainedConfig):
             raise PSGConfigError(
                 f"temporal ensembling predicts a chunk at every step, so it needs --policy.n_action_steps=1 (got "
                 f"{self.n_action_steps}); or drop --policy.temporal_ensemble_coeff to execute chunks open-loop.")
+        if self.preload_encoded and not self.freeze_encoder:
+            raise PSGConfigError("--policy.preload_encoded=true trains on a frozen encoder's stored outputs: add "
+                                 "--policy.freeze_encoder=true (to fine-tune the encoder, train on the image dataset)")
         if self.n_obs_steps != 1:
             raise PSGConfigError("psg_jepa sets its observation window with frame_gap; leave n_obs_steps at 1")
 
@@ -159,13 +169,14 @@ class PSGJEPAConfig(PreTrainedConfig):
 
     # --- what LeRobot asks of a policy config -------------------------------------------------------------
     @property
-    def observation_delta_indices(self) -> list[int]:
-        # The earlier frame and the current one; LeRobot loads both for every observation.* key.
-        return [-self.frame_gap, 0]
+    def observation_delta_indices(self) -> list[int] | None:
+        # The earlier frame and the current one; LeRobot loads both for every observation.* key. Preloaded encoded
+        # data builds its windows itself (modeling_psg_jepa.PreloadedEncodedDataset): one row per sample.
+        return None if self.preload_encoded else [-self.frame_gap, 0]
 
     @property
-    def action_delta_indices(self) -> list[int]:
-        return list(range(self.chunk_size))
+    def action_delta_indices(self) -> list[int] | None:
+        return None if self.preload_encoded else list(range(self.chunk_size))
 
     @property
     def reward_delta_indices(self) -> None:

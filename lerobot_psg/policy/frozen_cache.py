@@ -19,8 +19,11 @@ from tqdm import tqdm
 
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
-from lerobot_psg.policy.encoded_dataset import READOUT_OUTPUT, encode_table
+from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+from lerobot_psg.policy.encoded_dataset import READOUT_OUTPUT, encode_table, encoded_key, read_encoded_meta
 from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy, chunk_l1_loss
+from lerobot_psg.policy.processor_psg_jepa import make_psg_jepa_pre_post_processors
+from lerobot_psg.pretrain.statistics import read_columns
 
 
 @dataclass
@@ -52,7 +55,7 @@ def cache_inputs(policy: PSGJEPAPolicy, preprocessor, table, repo_id: str, batch
     """Everything the policy's trainable part reads, for every frame of `table` (an `evaluation.dataset.FrameTable`).
     `visual_dtype=torch.float16` halves the memory of cached ViT tokens."""
     visual = encode_frames(policy, table, repo_id, batch_size, visual_dtype, progress)
-    return CachedInputs(visual=visual, **normalized_columns(policy, preprocessor, table))
+    return CachedInputs(visual=visual, **normalized_columns(policy.config, preprocessor, table))
 
 
 @torch.no_grad()
@@ -69,10 +72,9 @@ def encode_frames(policy: PSGJEPAPolicy, table, repo_id: str, batch_size: int = 
                         batch_size, visual_dtype, cfg.device, progress)
 
 
-def normalized_columns(policy: PSGJEPAPolicy, preprocessor, table) -> dict:
-    """The state, env state (each only if the policy reads it) and action of every frame, normalized by the
-    policy's preprocessor (LeRobot's own normalization step, with the dataset's statistics)."""
-    cfg = policy.config
+def normalized_columns(cfg: PSGJEPAConfig, preprocessor, table) -> dict:
+    """The state, env state (each only if the policy of config `cfg` reads it) and action of every frame,
+    normalized by the policy's preprocessor (LeRobot's own normalization step, with the dataset's statistics)."""
     columns = {ACTION: torch.as_tensor(table.column(ACTION), dtype=torch.float32)}
     if cfg.uses_proprio:
         columns[OBS_STATE] = torch.as_tensor(table.column(OBS_STATE), dtype=torch.float32)
@@ -102,6 +104,58 @@ def head_batch(cache: CachedInputs, bounds: tuple[Tensor, Tensor], t: Tensor, fr
     state = cache.state[t] if cache.state is not None else None
     env_state = cache.env_state[t] if cache.env_state is not None else None
     return visual, state, env_state, cache.action[future], is_pad
+
+
+class PreloadedEncodedDataset:
+    """`--policy.preload_encoded=true`: every frame of a `lerobot-psg-encode` dataset in memory (its encoder outputs
+    and the normalized state, env state and actions), so that lerobot-train's batches only need to name their frames
+    (`batch["index"]`) and `windows` builds what LeRobot's delta-timestamp queries would have returned."""
+
+    def __init__(self, config: PSGJEPAConfig, root, dataset_stats):
+        meta = read_encoded_meta(root)
+        if not meta:
+            raise ValueError(
+                f"--policy.preload_encoded=true needs a dataset written by lerobot-psg-encode; {root} has no "
+                "meta/psg_encoded.json. Encode it first (lerobot-psg-encode --encoder=<encoder> --dataset.root=... "
+                "--output_root=<encoded>) and train on the encoded dataset, or drop --policy.preload_encoded.")
+        keys = [encoded_key(c) for c in config.cameras]
+        numeric = [ACTION] + ([OBS_STATE] if config.uses_proprio else []) + \
+                  ([OBS_ENV_STATE] if config.uses_env_state else [])
+        columns = read_columns(root, [*keys, *numeric, "episode_index", "index"])
+        visual = None
+        if keys:
+            shape = tuple(meta["output_shape"])
+            visual = torch.stack([torch.from_numpy(columns[k]).float().reshape(-1, *shape) for k in keys], dim=1)
+        preprocessor, _ = make_psg_jepa_pre_post_processors(config, dataset_stats)
+        table = _Columns(columns, columns["episode_index"])
+        self.cache = CachedInputs(visual=visual, **normalized_columns(config, preprocessor, table))
+        if self.cache.visual is not None:
+            self.cache.visual = self.cache.visual.to(self.cache.action.device)
+        self.bounds = tuple(b.to(self.cache.action.device) for b in episode_bounds(self.cache.episode))
+        self.index = torch.as_tensor(columns["index"], device=self.cache.action.device)
+
+    def __len__(self) -> int:
+        return len(self.cache)
+
+    def windows(self, index: Tensor, frame_gap: int, chunk_size: int):
+        """`head_batch` for the frames whose dataset `index` (LeRobot's absolute frame index) the batch holds."""
+        index = index.to(self.index.device).long().reshape(-1)
+        t = torch.searchsorted(self.index, index).clamp_max(len(self.index) - 1)
+        if not torch.equal(self.index[t], index):
+            raise ValueError("the batch names frames that the preloaded encoded dataset does not hold: train on the "
+                             "same dataset the policy was built with")
+        return head_batch(self.cache, self.bounds, t, frame_gap, chunk_size)
+
+
+@dataclass
+class _Columns:
+    """Raw columns in the shape `normalized_columns` reads (what `evaluation.dataset.FrameTable` offers)."""
+
+    columns: dict
+    episode: np.ndarray
+
+    def column(self, key: str) -> np.ndarray:
+        return self.columns[key]
 
 
 def train_head(policy: PSGJEPAPolicy, cache: CachedInputs, steps: int, batch_size: int, seed: int,

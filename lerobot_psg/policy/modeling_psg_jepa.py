@@ -70,6 +70,13 @@ class PSGJEPAPolicy(PreTrainedPolicy):
             self.model.encoder.load_state_dict(pretrained_encoder.state_dict(), strict=True)
         if config.freeze_encoder and self.model.encoder is not None:
             self.model.encoder.requires_grad_(False)
+        # Not a module or buffer: the preloaded dataset is training data, never part of the checkpoint.
+        self._preloaded = None
+        if config.preload_encoded and dataset_meta is not None:
+            from lerobot_psg.policy.frozen_cache import PreloadedEncodedDataset  # lazy: it builds on this module
+
+            self._preloaded = PreloadedEncodedDataset(config, dataset_meta.root, dataset_meta.stats)
+            logger.info("Preloaded %d frames of the encoded dataset %s", len(self._preloaded), dataset_meta.root)
         self.reset()
 
     # --- loading -----------------------------------------------------------------------------------------
@@ -144,8 +151,25 @@ class PSGJEPAPolicy(PreTrainedPolicy):
         return self._predict(batch)
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        if self._preloaded is not None:
+            return self._forward_preloaded(batch)
         actions_hat = self._predict(batch)
         l1_loss = chunk_l1_loss(actions_hat, batch[ACTION], batch.get("action_is_pad"))
+        return l1_loss, {"l1_loss": l1_loss.item()}
+
+    def _forward_preloaded(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        """The batch only names its frames; their windows come from the preloaded encoded dataset."""
+        if "index" not in batch:
+            raise ValueError("--policy.preload_encoded=true needs each sample's dataset 'index' in the batch (what "
+                             "LeRobotDataset returns); this batch has none")
+        cfg = self.config
+        visual, state, env_state, actions, is_pad = self._preloaded.windows(batch["index"], cfg.frame_gap,
+                                                                           cfg.chunk_size)
+        task_ids = self._task_ids(batch.get("task"), len(actions), actions.device) if cfg.condition_on_task else None
+        device = next(self.model.head.parameters()).device
+        moved = [None if x is None else x.to(device) for x in (visual, state, env_state, actions, is_pad)]
+        actions_hat = self.model.decode(*moved[:3], task_ids)
+        l1_loss = chunk_l1_loss(actions_hat, moved[3], moved[4])
         return l1_loss, {"l1_loss": l1_loss.item()}
 
     # --- batch -> tensors --------------------------------------------------------------------------------

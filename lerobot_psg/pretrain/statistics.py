@@ -16,7 +16,7 @@ def read_columns(root: Path, columns: list[str]) -> dict[str, np.ndarray]:
     files = sorted(Path(root, "data").glob("chunk-*/file-*.parquet"))
     if not files:
         raise FileNotFoundError(f"no data/chunk-*/file-*.parquet under {root}: not a LeRobotDataset v3 root")
-    tables = [pq.read_table(f, columns=columns + ["index"]) for f in files]
+    tables = [pq.read_table(f, columns=list(dict.fromkeys([*columns, "index"]))) for f in files]
     out = {}
     order = np.argsort(np.concatenate([t.column("index").to_numpy() for t in tables]))
     for c in columns:
