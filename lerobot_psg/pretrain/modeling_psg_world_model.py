@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from torch import Tensor
 
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -115,7 +116,20 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
                 valid &= ~pad
         return dict(images=images, actions=actions, state=state, joints=joints, valid=valid)
 
+    def _global_statistics(self) -> None:
+        """Under multi-process training (`accelerate launch ... lerobot-train`) SIGReg and the projector's BatchNorm
+        are statistics of the global batch (WorldModel.use_process_group). Checked at forward, not construction: a
+        caller may build the policy before torch.distributed is initialized. The grounding and forward terms stay
+        per-rank means, which DDP's gradient averaging turns into global means."""
+        if self.model.sigreg.world_size > 1 or not (dist.is_available() and dist.is_initialized()):
+            return
+        if dist.get_world_size() > 1:
+            self.model.use_process_group()
+            if dist.get_rank() == 0:
+                logger.info("SIGReg and BatchNorm over the global batch of %d processes", dist.get_world_size())
+
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        self._global_statistics()
         loss, terms = self.model.loss(**self._tensors(batch))
         bad = [k for k, v in terms.items() if v is not None and not torch.isfinite(v).all()]
         if bad or not torch.isfinite(loss):

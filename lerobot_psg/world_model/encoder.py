@@ -14,14 +14,63 @@ from torch import nn
 from lerobot_psg.world_model.config import WorldModelConfig
 
 
+class GlobalBatchNorm1d(nn.BatchNorm1d):
+    """nn.BatchNorm1d (same parameters, buffers and state_dict) that, after `use_process_group`, normalizes a
+    training batch with the moments of the global batch of all ranks, like nn.SyncBatchNorm, which refuses CPU
+    tensors. Without a process group, and in eval mode, it is nn.BatchNorm1d itself.
+
+    The moments go through differentiable all-reduces (sums) whose backward sums the gradients over ranks, so each
+    rank's inputs get world_size x their share of the global gradient, which DDP's gradient averaging divides back
+    out (as for SIGReg, see sigreg.py). The running statistics are updated with the global moments, identical on
+    every rank."""
+
+    # None: local (nn.BatchNorm1d). `use_process_group` sets it to a differentiable all-reduce (sum) over the ranks
+    # (a function, like SIGReg's hooks, so that no process group object sits among the module's attributes).
+    reduce_sum = None
+
+    def use_process_group(self, group=None) -> None:
+        import torch.distributed as dist
+        from torch.distributed.nn.functional import all_reduce
+
+        group = dist.group.WORLD if group is None else group
+        self.reduce_sum = lambda t: all_reduce(t, op=dist.ReduceOp.SUM, group=group)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.reduce_sum is None or not self.training:
+            return super().forward(x)
+        self._check_input_dim(x)
+        dims = [0, *range(2, x.ndim)]
+        shape = [1, -1] + [1] * (x.ndim - 2)
+        xf = x.to(torch.promote_types(x.dtype, torch.float32))  # moments in at least float32 (autocast)
+        # One collective for the sums and the sample count (ranks may hold different numbers of samples).
+        packed = torch.cat([xf.sum(dims), xf.new_full((1,), x.numel() // x.shape[1])])
+        packed = self.reduce_sum(packed)
+        total = packed[-1]
+        mean = packed[:-1] / total
+        centered = xf - mean.view(shape)
+        var = self.reduce_sum((centered * centered).sum(dims)) / total  # biased: what normalizes, as in torch
+        y = centered * torch.rsqrt(var + self.eps).view(shape)
+        if self.affine:
+            y = y * self.weight.view(shape) + self.bias.view(shape)
+        if self.track_running_stats:
+            with torch.no_grad():
+                self.num_batches_tracked.add_(1)
+                f = 1.0 / float(self.num_batches_tracked) if self.momentum is None else self.momentum
+                unbiased = var * total / (total - 1).clamp_min(1.0)  # the running variance is unbiased, as in torch
+                self.running_mean.mul_(1 - f).add_(mean.to(self.running_mean.dtype), alpha=f)
+                self.running_var.mul_(1 - f).add_(unbiased.to(self.running_var.dtype), alpha=f)
+        return y.to(x.dtype)
+
+
 class Projector(nn.Module):
     """Linear -> BatchNorm1d -> GELU -> Linear. The ViT ends in LayerNorm, which would keep SIGReg from shaping
-    the batch distribution of the latent; the BatchNorm here is what lets it (LeWM)."""
+    the batch distribution of the latent; the BatchNorm here is what lets it (LeWM). Under multi-process training
+    it normalizes with the global batch's moments (GlobalBatchNorm1d)."""
 
     def __init__(self, dim: int, hidden: int, out_dim: int | None = None):
         super().__init__()
         self.net = nn.Sequential(
-            nn.Linear(dim, hidden), nn.BatchNorm1d(hidden), nn.GELU(), nn.Linear(hidden, out_dim or dim)
+            nn.Linear(dim, hidden), GlobalBatchNorm1d(hidden), nn.GELU(), nn.Linear(hidden, out_dim or dim)
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from lerobot_psg.world_model.config import WorldModelConfig
-from lerobot_psg.world_model.encoder import ImageEncoder
+from lerobot_psg.world_model.encoder import GlobalBatchNorm1d, ImageEncoder
 from lerobot_psg.world_model.grounding import PairHead, StateHead
 from lerobot_psg.world_model.objective import world_model_loss
 from lerobot_psg.world_model.predictor import ActionEncoder, Predictor
@@ -35,6 +35,15 @@ class WorldModel(nn.Module):
         # and saved with the checkpoint.
         self.register_buffer("dq_mean", torch.zeros(cfg.num_frames - 1, cfg.joint_dim))
         self.register_buffer("dq_scale", torch.ones(cfg.num_frames - 1, cfg.joint_dim))
+
+    def use_process_group(self, group=None) -> None:
+        """Multi-process training (torch.distributed initialized): SIGReg and the projector's BatchNorm use the
+        statistics of the global batch of all ranks of `group` (default: the world), so that with DDP's gradient
+        averaging a step equals a 1-process step on the global batch. Every rank must then run `loss` in step."""
+        self.sigreg.use_process_group(group)
+        for m in self.modules():
+            if isinstance(m, GlobalBatchNorm1d):
+                m.use_process_group(group)
 
     def encode(self, images: torch.Tensor) -> torch.Tensor:
         return self.encoder(images)
