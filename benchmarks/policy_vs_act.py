@@ -1,0 +1,273 @@
+"""psg_jepa against LeRobot's ACT: the same demos, the same machine, the same wall-clock training budget.
+
+Every run trains from scratch on the first `--episodes` demos of `--root` and is evaluated by the real `lerobot-eval`
+on the same `--eval_episodes` episodes of aloha_fast (env seeds `--eval_seed` onwards):
+
+- `act`: stock `lerobot-train --policy.type=act` with LeRobot's defaults, except what this machine forces: the
+  ImageNet ResNet-18 weights cannot be downloaded here, so the backbone trains from scratch
+  (`--policy.pretrained_backbone_weights=null`), and the images are the dataset's. ACT's learning rate is constant,
+  so it trains until the budget is spent and its last checkpoint saved within the budget is evaluated.
+- `psg`, `lewm`: the main job's recipe (configs/policy/aloha_transfer_cube_cpu.json: pretrain, encode, train the
+  head; the encoder's variant is the method), the whole pipeline inside the same budget.
+- `random`: the same head on a frozen randomly initialized encoder (no pretraining; the head gets the whole budget's
+  recipe all the same).
+
+Each (method, seed) is one folder under `--out` with `result.json`; a finished run is skipped, so the study goes on
+where it stopped when the same command is rerun. `--report` writes the table and the plot into docs/results.md
+(between the policy_vs_act markers) from whatever runs are finished. Time it on an otherwise idle machine.
+
+    OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_vs_act.py --root data/tc200 --seeds 0,1,2
+    python benchmarks/policy_vs_act.py --report
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from aloha_eval import lerobot_eval_aloha_fast
+
+REPO = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+REPO_ID = "local/aloha_transfer_cube"
+PRESET = REPO / "configs" / "policy" / "aloha_transfer_cube_cpu.json"
+METHODS = ("act", "psg", "lewm", "random")
+BEGIN, END = "<!-- policy_vs_act:begin -->", "<!-- policy_vs_act:end -->"
+
+
+def run_logged(cmd: list, log: Path, timeout: float | None = None) -> float:
+    """Run a CLI with its output in `log`; returns its wall time. With `timeout`, stop it (SIGINT, then SIGKILL)
+    when the time is up and return normally: for ACT that is the budget, not a failure."""
+    t0 = time.time()
+    with open(log, "w") as f:
+        proc = subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            code = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            return time.time() - t0
+    if code != 0:
+        raise SystemExit(f"{cmd[0]} failed (exit {code}); see {log}")
+    return time.time() - t0
+
+
+def flag_value(flags: list[str], name: str):
+    return next((f.split("=", 1)[1] for f in flags if f.startswith(f"--{name}=")), None)
+
+
+def with_flags(flags: list[str], **values) -> list[str]:
+    names = {f"--{k.replace('__', '.')}=" for k in values}
+    return [f for f in flags if not any(f.startswith(n) for n in names)] + \
+        [f"--{k.replace('__', '.')}={v}" for k, v in values.items()]
+
+
+def last_complete_checkpoint(output_dir: Path) -> Path:
+    """The newest numbered checkpoint whose weights were written completely (a kill can interrupt a save)."""
+    done = []
+    for d in sorted((output_dir / "checkpoints").glob("[0-9]*")):
+        model = d / "pretrained_model" / "model.safetensors"
+        if model.is_file() and (d / "pretrained_model" / "config.json").is_file():
+            try:
+                from safetensors import safe_open
+
+                with safe_open(str(model), "pt"):
+                    done.append(d)
+            except Exception:  # noqa: BLE001 - a truncated file is exactly what is skipped here
+                pass
+    if not done:
+        raise SystemExit(f"no complete checkpoint under {output_dir}/checkpoints: raise --budget_min or lower "
+                         "--act_save_freq")
+    return done[-1] / "pretrained_model"
+
+
+def parameter_counts(checkpoint: Path) -> tuple[int, int]:
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class
+
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    policy = get_policy_class(cfg.type).from_pretrained(checkpoint)
+    total = sum(p.numel() for p in policy.parameters())
+    trainable = total
+    if getattr(cfg, "freeze_encoder", False) and getattr(policy.model, "encoder", None) is not None:
+        trainable -= sum(p.numel() for p in policy.model.encoder.parameters())
+    return total, trainable
+
+
+def save_random_encoder(a, seed: int, out: Path, pretrain_flags: list[str]) -> Path:
+    """A psg_world_model checkpoint that was never trained (the random-init floor), laid out like lerobot-train's."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+
+    torch.manual_seed(seed)
+    geometry = {k.removeprefix("--policy."): v for k, v in (f.split("=", 1) for f in pretrain_flags)
+                if k in ("--policy.model_size", "--policy.frameskip", "--policy.num_frames")}
+    cfg = PSGWorldModelConfig(model_size=geometry.get("model_size", "cpu"),
+                              frameskip=int(geometry.get("frameskip", 5)),
+                              num_frames=int(geometry.get("num_frames", 4)), device="cpu")
+    policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata(REPO_ID, root=a.root))
+    ckpt = out / "checkpoints" / "000000" / "pretrained_model"
+    policy.save_pretrained(ckpt)
+    (ckpt / "train_config.json").write_text(json.dumps({"dataset": {"repo_id": REPO_ID, "root": str(a.root),
+                                                                    "episodes": list(range(a.episodes))}}))
+    return ckpt
+
+
+def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict:
+    episodes = f"--dataset.episodes=[{','.join(map(str, range(a.episodes)))}]"
+    data = [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={a.root}", episodes]
+    common = ["--policy.device=cpu", "--wandb.enable=false", f"--seed={seed}"]
+    times = {}
+    wm = run_dir / "world_model"
+    if method == "random":
+        t0 = time.time()
+        encoder = save_random_encoder(a, seed, wm, preset["pretrain"])
+        times["pretrain"] = time.time() - t0
+    else:
+        flags = with_flags(preset["pretrain"], policy__variant=method)
+        times["pretrain"] = run_logged([BIN / "lerobot-train", "--policy.type=psg_world_model", *data, *flags,
+                                        *common, f"--output_dir={wm}"], run_dir / "pretrain.log")
+        encoder = wm / "checkpoints" / "last" / "pretrained_model"
+    encoded = run_dir / "data_encoded"
+    readout = preset.get("encode", {}).get("visual_readout", "cls")
+    times["encode"] = run_logged([BIN / "lerobot-psg-encode", f"--encoder={encoder}", f"--visual_readout={readout}",
+                                  *data, f"--output_root={encoded}", "--overwrite"], run_dir / "encode.log")
+    head = run_dir / "policy"
+    times["train"] = run_logged([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}",
+                                 f"--dataset.repo_id={REPO_ID}_encoded", f"--dataset.root={encoded}",
+                                 *preset["train"], *common, f"--output_dir={head}"], run_dir / "train.log")
+    return {"checkpoint": str(head / "checkpoints" / "last" / "pretrained_model"), "seconds": times}
+
+
+def run_act(a, seed: int, run_dir: Path) -> dict:
+    episodes = f"--dataset.episodes=[{','.join(map(str, range(a.episodes)))}]"
+    out = run_dir / "act"
+    cmd = [BIN / "lerobot-train", "--policy.type=act", f"--dataset.repo_id={REPO_ID}", f"--dataset.root={a.root}",
+           episodes, "--policy.pretrained_backbone_weights=null", "--policy.device=cpu", "--policy.push_to_hub=false",
+           "--wandb.enable=false", f"--seed={seed}", "--steps=1000000", f"--save_freq={a.act_save_freq}",
+           "--log_freq=50", f"--num_workers={a.act_workers}", f"--output_dir={out}"]
+    seconds = run_logged(cmd, run_dir / "train.log", timeout=a.budget_min * 60)
+    ckpt = last_complete_checkpoint(out)
+    return {"checkpoint": str(ckpt), "seconds": {"train": seconds}, "act_steps": int(ckpt.parent.name)}
+
+
+def one_run(a, method: str, seed: int, preset: dict) -> dict:
+    run_dir = a.out / f"{method}_s{seed}"
+    result_file = run_dir / "result.json"
+    if result_file.is_file():
+        return json.loads(result_file.read_text())
+    if run_dir.exists():  # an interrupted run: start it again from nothing (its stages are not resumable)
+        import shutil
+
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True)
+    print(f"[policy_vs_act] {method} seed {seed} ...", flush=True)
+    res = run_act(a, seed, run_dir) if method == "act" else run_psg_jepa(a, method, seed, run_dir, preset)
+    hw = tuple(int(x) for x in a.image_hw.split("x"))
+    t0 = time.time()
+    ev = lerobot_eval_aloha_fast(Path(res["checkpoint"]), run_dir / "eval", hw, a.eval_episodes, a.eval_seed)
+    total, trainable = parameter_counts(Path(res["checkpoint"]))
+    res.update(method=method, seed=seed, **ev, eval_seconds=round(time.time() - t0, 1),
+               train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,
+               budget_min=a.budget_min, episodes=a.episodes, eval_episodes=a.eval_episodes)
+    result_file.write_text(json.dumps(res, indent=2))
+    print(f"[policy_vs_act] {method} seed {seed}: success {ev['success_rate']:.2f}", flush=True)
+    return res
+
+
+def report(a) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(p.read_text()) for p in sorted(a.out.glob("*_s*/result.json"))]
+    if not rows:
+        raise SystemExit(f"no finished runs under {a.out}")
+    lines = ["| method | seeds | success (mean ± std) | mean max reward | train wall time | eval wall time | "
+             "parameters (trainable) |", "|---|---|---|---|---|---|---|"]
+    fig, ax = plt.subplots(figsize=(5, 3))
+    for i, method in enumerate(m for m in METHODS if any(r["method"] == m for r in rows)):
+        rs = [r for r in rows if r["method"] == method]
+        s = np.array([r["success_rate"] for r in rs])
+        name = {"act": "ACT (backbone from scratch)", "random": "psg_jepa, random-init encoder"}.get(
+            method, f"psg_jepa, {method} encoder")
+        lines.append(f"| {name} | {len(rs)} | {s.mean():.2f} ± {s.std():.2f} | "
+                     f"{np.mean([r['avg_max_reward'] for r in rs]):.2f} | "
+                     f"{np.mean([r['train_seconds'] for r in rs]) / 60:.0f} min | "
+                     f"{np.mean([r['eval_seconds'] for r in rs]) / 60:.0f} min | "
+                     f"{rs[0]['params'] / 1e6:.1f} M ({rs[0]['trainable_params'] / 1e6:.1f} M) |")
+        ax.bar(i, s.mean(), color="tab:blue" if method != "act" else "tab:gray")
+        ax.scatter([i] * len(s), s, color="black", zorder=3, s=12)
+        ax.set_xticks(list(range(i + 1)), [m for m in METHODS if any(r["method"] == m for r in rows)][: i + 1])
+    ax.set_ylabel("success rate")
+    ax.set_ylim(0, 1)
+    ax.set_title(f"ALOHA transfer cube, {rows[0]['eval_episodes']} episodes, {rows[0]['budget_min']} min budget")
+    fig.tight_layout()
+    plot = REPO / "docs" / "policy_vs_act.png"
+    fig.savefig(plot, dpi=120)
+    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    body = "\n".join([
+        f"Generated by `python benchmarks/policy_vs_act.py --report` on {time.strftime('%Y-%m-%d')} (commit {commit}) "
+        f"from {len(rows)} finished runs under `{a.out}`: {rows[0]['episodes']} demos, a "
+        f"{rows[0]['budget_min']}-minute training budget per run, `lerobot-eval` on {rows[0]['eval_episodes']} "
+        "aloha_fast episodes (seeds from 1000).", "", *lines, "", "![policy vs ACT](policy_vs_act.png)"])
+    results = REPO / "docs" / "results.md"
+    text = results.read_text()
+    if BEGIN in text:
+        text = text[: text.index(BEGIN) + len(BEGIN)] + "\n" + body + "\n" + text[text.index(END):]
+    else:
+        text += f"\n## psg_jepa vs ACT at equal budget\n\n{BEGIN}\n{body}\n{END}\n"
+    results.write_text(text)
+    print("\n".join(lines))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--root", type=Path, default=Path("data/tc200"))
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--image_hw", default="72x96", help="the dataset's (and eval's) image size, HxW")
+    p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--budget_min", type=float, default=30.0, help="training wall time per run (ACT's stopping time)")
+    p.add_argument("--act_save_freq", type=int, default=100)
+    p.add_argument("--act_workers", type=int, default=1)
+    p.add_argument("--eval_episodes", type=int, default=50)
+    p.add_argument("--eval_seed", type=int, default=1000)
+    p.add_argument("--preset", type=Path, default=PRESET)
+    p.add_argument("--out", type=Path, default=Path("outputs/policy_vs_act"))
+    p.add_argument("--report", action="store_true", help="only write the table and plot of the finished runs")
+    a = p.parse_args()
+    if a.report:
+        return report(a)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    preset = json.loads(a.preset.read_text())
+    unknown = sorted(set(a.methods.split(",")) - set(METHODS))
+    if unknown:
+        raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+    a.root, a.out = a.root.resolve(), a.out.resolve()
+    for seed in (int(s) for s in a.seeds.split(",")):
+        for method in a.methods.split(","):
+            one_run(a, method, seed, preset)
+    report(a)
+
+
+if __name__ == "__main__":
+    main()
