@@ -28,6 +28,7 @@ from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 from lerobot_psg.policy.encoded_dataset import (ENCODED_PREFIX, READOUT_OUTPUT, camera_key, encoded_key,
                                                 encoder_outputs, read_encoded_meta)
 from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector, SpatialAttentionPool
+from lerobot_psg.training_rng import TrainingRNG, TrainingRNGMixin
 from lerobot_psg.world_model.config import ENCODER_GEOMETRY_FIELDS, WorldModelConfig
 from lerobot_psg.world_model.encoder import ImageEncoder
 
@@ -36,8 +37,10 @@ logger = logging.getLogger(__name__)
 ENCODER_PREFIX = "model.encoder."
 
 
-class PSGJEPAPolicy(PreTrainedPolicy):
-    """Grounded JEPA encoder + OFT-style action-chunk head, as a LeRobot policy."""
+class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
+    """Grounded JEPA encoder + OFT-style action-chunk head, as a LeRobot policy. Its dropout masks in training come from
+    `training_rng` (lerobot_psg/training_rng.py), saved with each checkpoint, so a resumed run draws what the
+    uninterrupted run would have."""
 
     config_class = PSGJEPAConfig
     name = "psg_jepa"
@@ -70,6 +73,7 @@ class PSGJEPAPolicy(PreTrainedPolicy):
             self.model.encoder.load_state_dict(pretrained_encoder.state_dict(), strict=True)
         if config.freeze_encoder and self.model.encoder is not None:
             self.model.encoder.requires_grad_(False)
+        self.training_rng = TrainingRNG()
         # Not a module or buffer: the preloaded dataset is training data, never part of the checkpoint.
         self._preloaded = None
         if config.preload_encoded and dataset_meta is not None:
@@ -151,9 +155,10 @@ class PSGJEPAPolicy(PreTrainedPolicy):
         return self._predict(batch)
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        if self._preloaded is not None:
-            return self._forward_preloaded(batch)
-        actions_hat = self._predict(batch)
+        with self.training_randomness():
+            if self._preloaded is not None:
+                return self._forward_preloaded(batch)
+            actions_hat = self._predict(batch)
         l1_loss = chunk_l1_loss(actions_hat, batch[ACTION], batch.get("action_is_pad"))
         return l1_loss, {"l1_loss": l1_loss.item()}
 

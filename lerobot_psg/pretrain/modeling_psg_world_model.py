@@ -15,6 +15,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot_psg.errors import NotAPolicyError
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
 from lerobot_psg.recording_meta import RECORDING_FILE, read_recording_meta
+from lerobot_psg.training_rng import TrainingRNG, TrainingRNGMixin
 from lerobot_psg.pretrain.statistics import delta_q_statistics, episode_lengths
 from lerobot_psg.world_model.model import WorldModel
 from lerobot_psg.world_model.window import chunk_actions
@@ -40,10 +41,12 @@ def _take_recording_defaults(config: PSGWorldModelConfig, root) -> None:
                 "velocities).", config.state_keys[0], RECORDING_FILE, n)
 
 
-class PSGWorldModelPolicy(PreTrainedPolicy):
+class PSGWorldModelPolicy(TrainingRNGMixin, PreTrainedPolicy):
     """The pretraining stage as a LeRobot policy type. `forward` returns the PSG-JEPA loss and every term.
 
-    It does not act: train a `psg_jepa` policy on its encoder (`--policy.encoder_path=<this checkpoint>`)."""
+    It does not act: train a `psg_jepa` policy on its encoder (`--policy.encoder_path=<this checkpoint>`). Its SIGReg
+    projections and dropout masks come from `training_rng` (lerobot_psg/training_rng.py), saved with each checkpoint,
+    so a resumed run draws what the uninterrupted run would have."""
 
     config_class = PSGWorldModelConfig
     name = "psg_world_model"
@@ -55,6 +58,7 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         self.model = WorldModel(config.to_world_model_config())
+        self.training_rng = TrainingRNG()
         if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
             self._check_episode_lengths(Path(dataset_meta.root))
             if self.model.cfg.objective.horizons:
@@ -130,7 +134,8 @@ class PSGWorldModelPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         self._global_statistics()
-        loss, terms = self.model.loss(**self._tensors(batch))
+        with self.training_randomness():
+            loss, terms = self.model.loss(**self._tensors(batch))
         bad = [k for k, v in terms.items() if v is not None and not torch.isfinite(v).all()]
         if bad or not torch.isfinite(loss):
             raise FloatingPointError(
