@@ -107,9 +107,9 @@ def test_hub_repo_id_resolves_offline_from_the_cache_layout(psg_run, tmp_path, m
     a, b = load_world_model("psg/world-model-tiny"), load_world_model(out)
     for k, v in a.state_dict().items():
         assert torch.equal(v, b.state_dict()[k])
-    from huggingface_hub.errors import LocalEntryNotFoundError
+    from lerobot_psg.errors import CheckpointNotFoundError
 
-    with pytest.raises(LocalEntryNotFoundError):
+    with pytest.raises(CheckpointNotFoundError, match="not in the local HF cache.*hf download psg/not-in-cache"):
         load_world_model("psg/not-in-cache")
 
 
@@ -130,7 +130,7 @@ def test_loader_refuses_other_checkpoint_types(tmp_path, psg_run):
     cfg = json.loads((bigger / "config.json").read_text())
     cfg["embed_dim"] = 48
     (bigger / "config.json").write_text(json.dumps(cfg))
-    with pytest.raises(RuntimeError, match="size mismatch"):
+    with pytest.raises(ValueError, match="tensor.* of another shape.*keep config.json and model.safetensors"):
         load_world_model(bigger)
 
 

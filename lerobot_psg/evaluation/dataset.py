@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_psg.pretrain.statistics import read_columns
+from lerobot_psg.pretrain.statistics import check_finite_column, read_columns
 
 
 @dataclass
@@ -47,8 +47,11 @@ class FrameTable:
                 raise KeyError(f"dataset {self.root} has no numeric key {key!r}. Numeric keys: {numeric}. "
                                "Pick one of them (e.g. --single='Name=observation.state[0:7]').")
             col = read_columns(self.root, [key])[key]
-            col = col.reshape(len(col), -1).astype(np.float64)
-            self.columns[key] = col[self.frame_index]
+            col = col.reshape(len(col), -1).astype(np.float64)[self.frame_index]
+            # NaN would give NaN probe scores or rollout errors without a word.
+            check_finite_column(col, key, self.frame_index, self.episode, self.root,
+                                "Fix those frames, or leave their episodes out with --dataset.episodes=[...].")
+            self.columns[key] = col
         return self.columns[key]
 
     def numeric_keys(self) -> list[str]:

@@ -146,7 +146,8 @@ def build_encoder(item: str, device: str = "cpu", timm_image_size: int = 224, se
             world_model = load_world_model(spec, device)
             module = world_model.encoder
     except Exception as e:
-        raise ValueError(f"encoder {item!r} could not be built: {type(e).__name__}: {e}. Expected {SPEC_HELP}.") from e
+        raise ValueError(f"encoder {item!r} could not be built: {type(e).__name__}: {str(e).rstrip('.')}. Expected "
+                         f"{SPEC_HELP}.") from e
     if with_world_model and world_model is None:
         raise ValueError(f"encoder {item!r} has no predictor; the rollout check needs psg_world_model checkpoints")
     module = module.to(device).eval()

@@ -154,10 +154,16 @@ class PSGJEPAConfig(PreTrainedConfig):
             raise PSGConfigError("psg_jepa sets its observation window with frame_gap; leave n_obs_steps at 1")
 
     def _encoder_frameskip(self) -> int:
+        from lerobot_psg.errors import CheckpointNotFoundError
         from lerobot_psg.pretrain.loading import load_config  # lazy: keeps CLI start-up light
 
         try:
             wm_config, _ = load_config(self.encoder_path, self.encoder_revision)
+        except CheckpointNotFoundError as e:  # no such folder, or a Hub repo not in the cache: says why and the fix
+            raise PSGConfigError(
+                f"cannot open --policy.encoder_path={self.encoder_path}: {e} --policy.encoder_path takes the "
+                "pretrained_model folder (or output dir) written by `lerobot-train --policy.type=psg_world_model`, "
+                "or a Hub repo id of one.") from e
         except ValueError as e:  # a checkpoint of another type: the message says what to pass instead
             raise PSGConfigError(f"--policy.encoder_path={self.encoder_path}: {e}") from e
         except Exception as e:  # missing folder, uncached or unknown Hub repo, no network

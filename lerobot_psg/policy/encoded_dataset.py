@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 import time
 from dataclasses import replace
@@ -91,11 +90,10 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
     if visual_readout not in READOUT_OUTPUT:
         raise ValueError(f"unknown visual_readout {visual_readout!r}; choose one of {', '.join(READOUT_OUTPUT)}")
     output = READOUT_OUTPUT[visual_readout]
+    from lerobot_psg.staging import refuse_existing, staged_dir
+
     output_root = Path(output_root)
-    if output_root.exists():
-        if not overwrite:
-            raise FileExistsError(f"{output_root} exists; pass --overwrite to replace it")
-        shutil.rmtree(output_root)
+    refuse_existing(output_root, overwrite)  # now, before the encoding; an old dataset is replaced only at the end
     facts = read_checkpoint(encoder_path)
     encoder = load_encoder(facts.path, device)
     source = LeRobotDatasetMetadata(repo_id, root=root)
@@ -121,28 +119,30 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
     columns = {k: table.column(k).astype(np.float32) for k in numeric}
     tasks = source.episodes["tasks"]
 
-    out = LeRobotDataset.create(repo_id=output_repo_id or f"{repo_id}_encoded", fps=source.fps, features=features,
-                                root=output_root, robot_type=source.robot_type, use_videos=False)
-    try:
-        starts = np.r_[0, np.flatnonzero(np.diff(table.episode)) + 1, len(table)]
-        for a, b in tqdm(list(zip(starts[:-1], starts[1:])), desc="writing episodes", unit="ep"):
-            ep = int(table.episode[a])
-            task = tasks[ep][0] if tasks[ep] else ""
-            for t in range(a, b):
-                frame = {k: v[t].reshape(features[k]["shape"]) for k, v in columns.items()}
-                frame.update({encoded_key(c): per_camera[c][t] for c in cameras})
-                out.add_frame({**frame, "task": task})
-            out.save_episode()
-    finally:
-        out.finalize()
-    meta = {
-        "encoder": str(facts.path), "encoder_variant": facts.config.variant, "visual_readout": visual_readout,
-        "output": output, "output_shape": list(probe.shape[1:]),
-        "cameras": {c: list(_chw(source.features[c])) for c in cameras},
-        "source": {"repo_id": repo_id, "root": str(Path(root).resolve()), "episodes": episodes},
-        "seconds": round(time.time() - t0, 1),
-    }
-    (output_root / ENCODED_META).write_text(json.dumps(meta, indent=2))
+    starts = np.r_[0, np.flatnonzero(np.diff(table.episode)) + 1, len(table)]
+    # Written whole or not at all: a failure (or Ctrl-C) leaves no dataset without its psg_encoded.json.
+    with staged_dir(output_root, overwrite) as staging:
+        out = LeRobotDataset.create(repo_id=output_repo_id or f"{repo_id}_encoded", fps=source.fps,
+                                    features=features, root=staging, robot_type=source.robot_type, use_videos=False)
+        try:
+            for a, b in tqdm(list(zip(starts[:-1], starts[1:])), desc="writing episodes", unit="ep"):
+                ep = int(table.episode[a])
+                task = tasks[ep][0] if tasks[ep] else ""
+                for t in range(a, b):
+                    frame = {k: v[t].reshape(features[k]["shape"]) for k, v in columns.items()}
+                    frame.update({encoded_key(c): per_camera[c][t] for c in cameras})
+                    out.add_frame({**frame, "task": task})
+                out.save_episode()
+        finally:
+            out.finalize()
+        meta = {
+            "encoder": str(facts.path), "encoder_variant": facts.config.variant, "visual_readout": visual_readout,
+            "output": output, "output_shape": list(probe.shape[1:]),
+            "cameras": {c: list(_chw(source.features[c])) for c in cameras},
+            "source": {"repo_id": repo_id, "root": str(Path(root).resolve()), "episodes": episodes},
+            "seconds": round(time.time() - t0, 1),
+        }
+        (staging / ENCODED_META).write_text(json.dumps(meta, indent=2))
     print(f"[lerobot-psg-encode] {len(table)} frames of {len(starts) - 1} episodes, {cameras} -> {output} "
           f"{tuple(probe.shape[1:])} per frame, {meta['seconds']:.0f} s -> {output_root}")
     return output_root

@@ -13,24 +13,21 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
-from safetensors.torch import load_model
 from torch import Tensor, nn
 
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.policies.utils import log_model_loading_keys
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
-from lerobot.utils.device_utils import resolve_safetensors_device
 
-from lerobot_psg.errors import PSGConfigError
+from lerobot_psg.errors import CheckpointError, PSGConfigError
 from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
-from lerobot_psg.policy.encoded_dataset import (ENCODED_PREFIX, READOUT_OUTPUT, camera_key, encoded_key,
+from lerobot_psg.policy.encoded_dataset import (ENCODED_PREFIX, READOUT_OUTPUT, _chw, camera_key, encoded_key,
                                                 encoder_outputs, read_encoded_meta)
 from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector, SpatialAttentionPool
 from lerobot_psg.training_rng import TrainingRNG, TrainingRNGMixin
 from lerobot_psg.world_model.config import ENCODER_GEOMETRY_FIELDS, WorldModelConfig
-from lerobot_psg.world_model.encoder import ImageEncoder
+from lerobot_psg.world_model.encoder import ImageEncoder, check_image_range
 
 logger = logging.getLogger(__name__)
 
@@ -49,6 +46,11 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
                  load_encoder_weights: bool = True, **kwargs):
         """`load_encoder_weights=False` (what `from_pretrained` passes) builds the encoder from the geometry saved
         in the config instead of opening `encoder_path`: a full policy checkpoint already holds its weights."""
+        if not isinstance(config, PSGJEPAConfig):  # e.g. PSGJEPAPolicy.from_pretrained(<a world model checkpoint>)
+            raise CheckpointError(
+                f"psg_jepa got a {getattr(config, 'type', type(config).__name__)!r} config: the checkpoint is not a "
+                "psg_jepa policy. For a psg_world_model checkpoint, train a policy on its encoder: `lerobot-train "
+                "--policy.type=psg_jepa --policy.encoder_path=<that checkpoint>`.")
         super().__init__(config)
         if dataset_meta is not None:
             _use_encoded_dataset(config, getattr(dataset_meta, "root", None))
@@ -86,22 +88,28 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
     # --- loading -----------------------------------------------------------------------------------------
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: PSGJEPAConfig | None = None, **kwargs):
-        # The checkpoint's model.safetensors holds the (possibly fine-tuned) encoder: never refetch encoder_path.
-        if config is not None:
-            _refuse_new_encoder_path(pretrained_name_or_path, config, kwargs)
-        kwargs.setdefault("load_encoder_weights", False)
-        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        from huggingface_hub.errors import HfHubHTTPError, HFValidationError, LocalEntryNotFoundError
+
+        from lerobot_psg.pretrain.loading import hub_not_reachable
+
+        try:
+            # The checkpoint's model.safetensors holds the (possibly fine-tuned) encoder: never refetch encoder_path.
+            if config is not None:
+                _refuse_new_encoder_path(pretrained_name_or_path, config, kwargs)
+            kwargs.setdefault("load_encoder_weights", False)
+            return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        except (HfHubHTTPError, HFValidationError, LocalEntryNotFoundError, FileNotFoundError) as e:
+            if Path(pretrained_name_or_path).is_dir() or isinstance(e, CheckpointError):
+                raise
+            raise hub_not_reachable(str(pretrained_name_or_path), e) from None
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        missing, unexpected = load_model(model, model_file, strict=False,
-                                         device=resolve_safetensors_device(map_location))
-        log_model_loading_keys(missing, unexpected)
-        if missing or unexpected:
-            # LeRobot only logs these; a policy with a silently re-initialized encoder or head would act randomly.
-            raise ValueError(
-                f"{model_file} does not fit this psg_jepa config: missing {sorted(missing)[:5]}, unexpected "
-                f"{sorted(unexpected)[:5]}. Was it written by a psg_jepa policy with the same config.json?")
+        from lerobot_psg.pretrain.loading import load_checked, read_weights
+
+        # LeRobot only logs missing or unexpected weights; a policy with a silently re-initialized encoder or head
+        # would act randomly. Weights of another shape, or a truncated file, must not surface as torch's errors.
+        load_checked(model, read_weights(model_file), model_file, what="this psg_jepa config (config.json)")
         return model
 
     # --- LeRobot contract ----------------------------------------------------------------------------------
@@ -134,8 +142,11 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """One action per env step; a chunk is predicted every `n_action_steps` steps."""
+        """One action per env step; a chunk is predicted every `n_action_steps` steps. Every observation is
+        checked, also when the action comes from the queue: one with NaN or inf, or of another shape than the
+        episode's so far, is refused (ValueError) before it changes the queue or the frame history."""
         self.eval()
+        self._check_observation(batch)
         self._remember_frames(batch)  # every step, so the earlier frame is exactly frame_gap steps back
         if self._ensembler is not None or len(self._action_queue) == 0:
             batch = dict(batch)
@@ -150,17 +161,44 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """(B, chunk_size, action_dim), normalized. Cameras given as (B, C, H, W) count as a still scene (both
-        frames equal); (B, 2, C, H, W) are (earlier, current)."""
+        frames equal); (B, 2, C, H, W) are (earlier, current). Never NaN: non-finite inputs are refused, and a
+        non-finite result (weights that hold NaN) raises instead of reaching the robot."""
         self.eval()
-        return self._predict(batch)
+        chunk = self._predict(batch)
+        if not torch.isfinite(chunk).all():
+            raise FloatingPointError(
+                "psg_jepa computed NaN or inf actions from finite inputs: its weights hold NaN or inf (a training run "
+                "that diverged, or a damaged checkpoint). No action is returned; evaluate an earlier checkpoint "
+                "(checkpoints/<step>/pretrained_model).")
+        return chunk
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         with self.training_randomness():
             if self._preloaded is not None:
                 return self._forward_preloaded(batch)
             actions_hat = self._predict(batch)
-        l1_loss = chunk_l1_loss(actions_hat, batch[ACTION], batch.get("action_is_pad"))
+        if ACTION not in batch:
+            raise ValueError(f"training psg_jepa needs the batch's '{ACTION}' chunk (B, chunk_size, action_dim), which "
+                             f"lerobot-train builds from the dataset's action feature; this batch has {sorted(batch)}")
+        l1_loss = self._l1_loss(actions_hat, batch[ACTION], batch.get("action_is_pad"), batch.get("index"))
         return l1_loss, {"l1_loss": l1_loss.item()}
+
+    def _l1_loss(self, actions_hat: Tensor, actions: Tensor, is_pad: Tensor | None, index=None) -> Tensor:
+        """The training loss, refusing targets that would turn the weights into NaN at the optimizer step."""
+        if tuple(actions.shape) != tuple(actions_hat.shape):
+            raise ValueError(
+                f"the batch's {ACTION} has shape {tuple(actions.shape)}, but this policy predicts chunks of "
+                f"{tuple(actions_hat.shape)} (B, chunk_size={self.config.chunk_size}, action_dim): the dataset's "
+                "action size or window does not fit the policy config (a --policy.path checkpoint trained on "
+                "another dataset?). Train a new policy on this dataset with --policy.type=psg_jepa.")
+        _check_finite(actions, ACTION, index)
+        l1_loss = chunk_l1_loss(actions_hat, actions, is_pad)
+        if not torch.isfinite(l1_loss):
+            raise FloatingPointError(
+                f"psg_jepa's L1 loss is {l1_loss.detach().item()} from finite inputs: training diverged. Training "
+                "stopped before the optimizer step; the last saved checkpoint is untouched. Lower "
+                "--policy.optimizer_lr, or resume from the last checkpoint.")
+        return l1_loss
 
     def _forward_preloaded(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """The batch only names its frames; their windows come from the preloaded encoded dataset."""
@@ -173,8 +211,11 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         task_ids = self._task_ids(batch.get("task"), len(actions), actions.device) if cfg.condition_on_task else None
         device = next(self.model.head.parameters()).device
         moved = [None if x is None else x.to(device) for x in (visual, state, env_state, actions, is_pad)]
+        for x, key in zip(moved[:3], ("visual", OBS_STATE, OBS_ENV_STATE)):
+            if x is not None:
+                _check_finite(x, f"the preloaded {key}", batch["index"])
         actions_hat = self.model.decode(*moved[:3], task_ids)
-        l1_loss = chunk_l1_loss(actions_hat, moved[3], moved[4])
+        l1_loss = self._l1_loss(actions_hat, moved[3], moved[4], batch["index"])
         return l1_loss, {"l1_loss": l1_loss.item()}
 
     # --- batch -> tensors --------------------------------------------------------------------------------
@@ -192,7 +233,8 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         shape = (1 + enc.num_patches, enc.vit.embed_dim) if self.model.readout is not None else (enc.latent_dim,)
         out = []
         for key in keys:
-            x = batch[key]
+            x = _tensor(batch[key], key)
+            _check_finite(x, key, batch.get("index"))
             if x.ndim == 2:  # one frame: a still scene, as for images
                 x = torch.stack([x, x], dim=1)
             if x.shape[-1] != int(np.prod(shape)):
@@ -202,16 +244,36 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
             out.append(x.reshape(x.shape[0], x.shape[1], *shape))
         return torch.stack(out, dim=1)
 
-    def _remember_frames(self, batch: dict[str, Tensor]) -> None:
+    def _check_observation(self, batch: dict[str, Tensor]) -> None:
+        """What select_action refuses: missing or non-tensor inputs, NaN or inf, a frame whose shape differs from the
+        episode's earlier frames (which it is stacked with), a state of another size."""
         _check_cameras_present(self.config, batch)
         for key, history in self._frame_history.items():
-            frame = batch[key]
+            frame = _tensor(batch[key], key)
             if frame.ndim != 4:
                 raise ValueError(f"select_action expects one frame per camera, (B, C, H, W); got {key} of shape "
                                  f"{tuple(frame.shape)}")
             if history and history[-1].shape[0] != frame.shape[0]:
                 raise ValueError(f"batch size changed from {history[-1].shape[0]} to {frame.shape[0]} within an "
                                  "episode; call policy.reset() when the env is reset")
+            if history and history[-1].shape != frame.shape:
+                raise ValueError(
+                    f"{key} changed from {tuple(history[-1].shape)} to {tuple(frame.shape)} within an episode; the "
+                    "policy pairs each frame with the one frame_gap steps earlier, so a camera keeps its resolution "
+                    "and channels for an episode (call policy.reset() when the env is reset)")
+            channels = self.config.input_features[key].shape[0]
+            if frame.shape[1] != channels:
+                raise ValueError(
+                    f"{key} has {frame.shape[1]} channels (shape {tuple(frame.shape)}), but the policy was trained on "
+                    f"{channels}-channel frames; images must be channel-first, (B, C, H, W)")
+            if frame.is_floating_point():
+                _check_finite(frame, key)
+                check_image_range(frame, key)
+        self._vector_inputs(batch)
+
+    def _remember_frames(self, batch: dict[str, Tensor]) -> None:
+        for key, history in self._frame_history.items():
+            frame = batch[key]
             if not history:
                 history.extend([frame] * self.config.frame_gap)
             history.append(frame)
@@ -223,26 +285,33 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
             _check_cameras_present(cfg, batch)
         images = []
         for key in cfg.cameras if with_images else []:
-            x = batch[key]
+            x = _tensor(batch[key], key)
             if x.ndim == 4:
                 x = torch.stack([x, x], dim=1)
             if x.ndim != 5 or x.shape[1] != 2:
                 raise ValueError(f"{key}: expected (B, C, H, W) or (B, 2, C, H, W) (earlier, current frame), got "
                                  f"{tuple(x.shape)}")
             if x.is_floating_point():
-                _check_finite(x, key)
+                _check_finite(x, key, batch.get("index"))
             images.append(x)
-        state = _current(batch, OBS_STATE, "use_proprio=true",
-                         "Use an env that reports the robot state (for gym-aloha: obs_type=pixels_agent_pos).") \
-            if cfg.uses_proprio else None
-        env_state = _current(batch, OBS_ENV_STATE, "use_env_state=true",
-                             "Use an env that reports the object poses (aloha_fast: --env.include_env_state=true).") \
-            if cfg.uses_env_state else None
+        state, env_state = self._vector_inputs(batch)
         task_ids = None
         if cfg.condition_on_task:
             first = next(x for x in (*images, state, env_state, batch.get(ACTION)) if x is not None)
             task_ids = self._task_ids(batch.get("task"), first.shape[0], first.device)
         return images, state, env_state, task_ids
+
+    def _vector_inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor | None, Tensor | None]:
+        """(state, env_state) at the current step, checked and in the head's dtype; None where not used."""
+        cfg = self.config
+        dtype = next(self.model.head.parameters()).dtype
+        state = _current(batch, OBS_STATE, "use_proprio=true",
+                         "Use an env that reports the robot state (for gym-aloha: obs_type=pixels_agent_pos).",
+                         cfg.robot_state_feature, dtype) if cfg.uses_proprio else None
+        env_state = _current(batch, OBS_ENV_STATE, "use_env_state=true",
+                             "Use an env that reports the object poses (aloha_fast: --env.include_env_state=true).",
+                             cfg.env_state_feature, dtype) if cfg.uses_env_state else None
+        return state, env_state
 
     def _task_ids(self, tasks, batch_size: int, device) -> Tensor:
         names = self.config.task_names or []
@@ -343,23 +412,45 @@ def chunk_l1_loss(actions_hat: Tensor, actions: Tensor, action_is_pad: Tensor | 
 
 
 # --- checks with actionable errors ---------------------------------------------------------------------------
-def _current(batch: dict[str, Tensor], key: str, flag: str, fix: str) -> Tensor:
-    """The current value of a vector observation; (B, 2, S) from the dataset's two-frame window -> (B, S)."""
+def _current(batch: dict[str, Tensor], key: str, flag: str, fix: str, feature: PolicyFeature,
+             dtype: torch.dtype) -> Tensor:
+    """The current value of a vector observation; (B, 2, S) from the dataset's two-frame window -> (B, S), in the
+    model's dtype (a float64 or integer state is a number all the same)."""
     if key not in batch:
         raise ValueError(f"this policy was trained with '{key}' ({flag}) but the observation has no such key (got "
                          f"{sorted(batch)}). {fix}")
-    x = batch[key]
-    x = x[:, -1] if x.ndim == 3 else x
-    _check_finite(x, key)
+    given = _tensor(batch[key], key)
+    x = given[:, -1] if given.ndim == 3 else given
+    size = feature.shape[0]
+    if x.ndim != 2 or x.shape[-1] != size:
+        hint = (f"Add the batch dimension: {key} of shape (B, {size})." if given.ndim == 1 and len(given) == size else
+                "Evaluate with the robot or env the policy was trained on (the same state layout).")
+        raise ValueError(f"{key} has shape {tuple(given.shape)}, but this policy was trained on {size} values of it "
+                         f"per step: expected (B, {size}) (or (B, 2, {size}), the dataset's window). {hint}")
+    _check_finite(x, key, batch.get("index"))
+    return x.to(dtype)
+
+
+def _tensor(x, key: str) -> Tensor:
+    if not torch.is_tensor(x):
+        raise TypeError(f"{key} is a {type(x).__name__}, not a torch.Tensor. psg_jepa takes LeRobot batches of "
+                        "tensors with a batch dimension (lerobot-eval's preprocessor builds them from the env's "
+                        "observations; by hand: torch.as_tensor(x).unsqueeze(0)).")
     return x
 
 
-def _check_finite(x: Tensor, key: str) -> None:
-    """NaN or inf in an input would come out as NaN actions, which a robot must never receive."""
+def _check_finite(x: Tensor, key: str, index: Tensor | None = None) -> None:
+    """NaN or inf in an input would come out as NaN actions, which a robot must never receive (and, in training, as
+    NaN weights after the optimizer step)."""
     if not torch.isfinite(x).all():
-        rows = torch.nonzero(~torch.isfinite(x).reshape(len(x), -1).all(dim=1)).flatten().tolist()
-        raise ValueError(f"{key} holds NaN or inf (batch rows {rows[:8]}); psg_jepa refuses to compute actions "
-                         "from it. Check the sensor or env that produced it (or the dataset, if training).")
+        bad = ~torch.isfinite(x).reshape(len(x), -1).all(dim=1)
+        rows = torch.nonzero(bad).flatten().tolist()
+        frames = f", dataset frames {index[bad].tolist()[:8]}" if torch.is_tensor(index) and len(index) == len(x) \
+            else ""
+        raise ValueError(f"{key} holds NaN or inf (batch rows {rows[:8]}{frames}); psg_jepa refuses to compute "
+                         "actions (or, in training, a loss) from it. Check the sensor or env that produced it (or, if "
+                         "training, those frames of the dataset: fix them or leave their episodes out with "
+                         "--dataset.episodes=[...]).")
 
 
 def _check_cameras_present(config: PSGJEPAConfig, batch: dict) -> None:
@@ -383,6 +474,23 @@ def _check_dataset_has_features(config: PSGJEPAConfig, dataset_meta) -> None:
             f"the dataset {getattr(dataset_meta, 'repo_id', '')} lacks feature(s) {missing} that this psg_jepa "
             f"config declares (dataset features: {sorted(dataset_meta.features)}). Use a dataset that has them, "
             "or adjust --policy.camera_keys / --policy.use_proprio=false.")
+    # Same keys, other sizes (a checkpoint's config meeting another robot's dataset): torch would fail mid-step,
+    # or worse, broadcast an action of another size into the loss.
+    declared = {**config.input_features, **config.output_features}
+    for key in needed:
+        feature, shape = declared.get(key), dataset_meta.features.get(key, {}).get("shape")
+        if feature is None or shape is None:
+            continue
+        if feature.type is FeatureType.VISUAL:
+            given, expected, what = _chw(dataset_meta.features[key])[0], feature.shape[0], "channels"
+        else:
+            given, expected, what = tuple(shape), tuple(feature.shape), "shape"
+        if given != expected:
+            raise ValueError(
+                f"the dataset {getattr(dataset_meta, 'repo_id', '')} has {key} with {what} {given}, but this "
+                f"psg_jepa config (from a checkpoint's config.json?) was built for {expected}. Train a new policy on "
+                "this dataset (--policy.type=psg_jepa instead of --policy.path), or use the dataset the checkpoint "
+                "was trained on.")
 
 
 def _use_encoded_dataset(config: PSGJEPAConfig, root) -> None:
@@ -425,7 +533,8 @@ def _same_source(a: str | None, b: str | None) -> bool:
 
 def _refuse_new_encoder_path(pretrained_name_or_path, config: PSGJEPAConfig, kwargs: dict) -> None:
     """`--policy.path=<psg_jepa checkpoint> --policy.encoder_path=<other>` would silently keep the checkpoint's
-    encoder (its weights are in model.safetensors); say so instead of training on the wrong encoder."""
+    encoder (its weights are in model.safetensors); say so instead of training on the wrong encoder. Also refuses a
+    dataset whose action size differs from the checkpoint's."""
     hub_kwargs = {k: kwargs[k] for k in ("revision", "cache_dir", "local_files_only", "token") if k in kwargs}
     saved = PSGJEPAConfig.from_pretrained(pretrained_name_or_path, **hub_kwargs)
     if not _same_source(saved.encoder_path, config.encoder_path):
@@ -434,6 +543,15 @@ def _refuse_new_encoder_path(pretrained_name_or_path, config: PSGJEPAConfig, kwa
             f"{pretrained_name_or_path}: its model.safetensors already holds the encoder it was trained with (from "
             f"{saved.encoder_path}). Drop --policy.encoder_path to go on with that encoder, or start a new policy "
             f"on the other one: lerobot-train --policy.type=psg_jepa --policy.encoder_path={config.encoder_path}")
+    # LeRobot's make_policy takes the action feature from the dataset, even for a checkpoint: another robot's action
+    # size would surface as tensors of another shape in model.safetensors.
+    saved_action, action = saved.action_feature, config.action_feature
+    if saved_action is not None and action is not None and tuple(saved_action.shape) != tuple(action.shape):
+        raise PSGConfigError(
+            f"the policy checkpoint {pretrained_name_or_path} predicts {saved_action.shape[0]}-dim actions, but the "
+            f"dataset's action has {action.shape[0]}: its head cannot act for this robot. Train a new policy on this "
+            "dataset: lerobot-train --policy.type=psg_jepa (with --policy.encoder_path=<a psg_world_model checkpoint> "
+            "to start from a pretrained encoder).")
 
 
 def _load_pretrained_encoder(config: PSGJEPAConfig) -> ImageEncoder:

@@ -12,7 +12,7 @@ from torch import Tensor
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 
-from lerobot_psg.errors import NotAPolicyError
+from lerobot_psg.errors import CheckpointError, NotAPolicyError
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
 from lerobot_psg.recording_meta import RECORDING_FILE, read_recording_meta
 from lerobot_psg.training_rng import TrainingRNG, TrainingRNGMixin
@@ -52,6 +52,10 @@ class PSGWorldModelPolicy(TrainingRNGMixin, PreTrainedPolicy):
     name = "psg_world_model"
 
     def __init__(self, config: PSGWorldModelConfig, dataset_stats=None, dataset_meta=None, **kwargs):
+        if not isinstance(config, PSGWorldModelConfig):  # e.g. from_pretrained(<a psg_jepa policy checkpoint>)
+            raise CheckpointError(f"psg_world_model got a {getattr(config, 'type', type(config).__name__)!r} config: "
+                                  "the checkpoint is not a psg_world_model one (lerobot-train --policy.type="
+                                  "psg_world_model writes those).")
         super().__init__(config)
         if dataset_meta is not None:
             _take_recording_defaults(config, getattr(dataset_meta, "root", None))
@@ -63,6 +67,14 @@ class PSGWorldModelPolicy(TrainingRNGMixin, PreTrainedPolicy):
             self._check_episode_lengths(Path(dataset_meta.root))
             if self.model.cfg.objective.horizons:
                 self._set_delta_q_statistics(Path(dataset_meta.root), dataset_stats)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        from lerobot_psg.pretrain.loading import load_checked, read_weights
+
+        # A truncated file or weights of another size: one line naming the file, not safetensors' or torch's error.
+        load_checked(model, read_weights(model_file), model_file, what="this psg_world_model config (config.json)")
+        return model
 
     # --- dataset checks and statistics ----------------------------------------------------------------------
     def _check_episode_lengths(self, root: Path) -> None:

@@ -3,7 +3,8 @@
     lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 --root=data/aloha_tc --image_size=96 --cameras=top
 
 Only successful episodes are written (an episode is generated completely in memory first, so a failed or crashed
-episode never reaches the dataset). The success rate is printed and stored in ``meta/psg_recording.json``.
+episode never reaches the dataset). The success rate is printed and stored in ``meta/psg_recording.json``. The
+dataset is written whole or not at all (lerobot_psg.staging): an error or Ctrl-C leaves ``--root`` as it was.
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from __future__ import annotations
 import argparse
 import logging
 import multiprocessing as mp
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -19,18 +19,33 @@ from typing import Any, Sequence
 
 from lerobot_psg.recording_meta import write_recording_meta
 from lerobot_psg.sim.features import ENV_NAMES, ENV_SPECS, dataset_features
+from lerobot_psg.staging import refuse_existing, staged_dir
 
 MAX_DEMO_SEED = 999  # lerobot-eval seeds start at 1000
+# The frames are stored as AV1 video (LeRobot's libsvtav1 encoder), which fails on small frames, or kills the
+# process with SIGFPE (measured here: 24x24 and 32x24 (HxW) crash, 32x32 works).
+MIN_IMAGE_SIDE = 32
 
 
 def _image_hw(image_size) -> tuple[int, int]:
-    if isinstance(image_size, str):
-        parts = image_size.lower().replace(",", "x").split("x")
-        return (int(parts[0]), int(parts[0])) if len(parts) == 1 else (int(parts[0]), int(parts[1]))
-    if isinstance(image_size, int):
-        return image_size, image_size
-    h, w = image_size
-    return int(h), int(w)
+    try:
+        if isinstance(image_size, str):
+            parts = image_size.lower().replace(",", "x").split("x")
+            if len(parts) > 2:
+                raise ValueError
+            hw = (int(parts[0]), int(parts[0])) if len(parts) == 1 else (int(parts[0]), int(parts[1]))
+        elif isinstance(image_size, int):
+            hw = image_size, image_size
+        else:
+            h, w = image_size
+            hw = int(h), int(w)
+    except (TypeError, ValueError):
+        raise ValueError(f"image_size must be N or HxW (e.g. 96 or 96x128), got {image_size!r}") from None
+    if min(hw) < MIN_IMAGE_SIDE:
+        raise ValueError(f"image_size {hw[0]}x{hw[1]} is too small: the frames are stored as AV1 video, whose encoder "
+                         f"fails (or crashes the process) below {MIN_IMAGE_SIDE} pixels a side. Record at "
+                         f"{MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} or more; the encoders resize frames themselves.")
+    return hw
 
 
 def generate_episode(
@@ -115,32 +130,43 @@ def record_dataset(
         raise ValueError(f"unknown camera(s) {bad or cameras} for {env}; valid cameras: {', '.join(spec.cameras)}")
     if num_episodes < 1:
         raise ValueError("num_episodes must be >= 1")
-    root = Path(root)
-    if root.exists():
-        if not overwrite:
-            raise FileExistsError(f"{root} exists; pass overwrite=True (--overwrite) to replace it")
-        shutil.rmtree(root)
+    # Every setting is checked before anything on disk is touched (an existing --root included).
     image_hw = _image_hw(image_size)
+    if episode_length is not None and episode_length < 1:
+        raise ValueError(f"episode_length must be >= 1 (or left unset for {env}'s {spec.episode_length}), got "
+                         f"{episode_length}")
     length = episode_length or spec.episode_length
     max_attempts = max_attempts or 2 * num_episodes + 5
     last_seed = min(seed_start + max_attempts - 1, MAX_DEMO_SEED)
     if seed_start < 0 or seed_start > MAX_DEMO_SEED:
         raise ValueError(f"demo seeds must lie in 0..{MAX_DEMO_SEED} (lerobot-eval uses 1000+)")
-    repo_id = repo_id or f"local/{env}"
-
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from tqdm import tqdm
-
     if env_state and not spec.env_state_names:
         raise ValueError(f"{env} has no object pose to record as observation.environment_state (only the ALOHA "
                          "tasks do); drop --env_state")
+    repo_id = repo_id or f"local/{env}"
+    root = Path(root)
+    refuse_existing(root, overwrite)
+    with staged_dir(root, overwrite) as staging:
+        _record_into(staging, root, env, spec, num_episodes, image_hw, cameras, seed_start, last_seed, num_workers,
+                     cheap_shading, length, repo_id, randomize, progress, require_success, env_state)
+    return root
+
+
+def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, image_hw: tuple[int, int],
+                 cameras: tuple[str, ...], seed_start: int, last_seed: int, num_workers: int, cheap_shading: bool,
+                 length: int, repo_id: str, randomize: bool, progress: bool, require_success: bool,
+                 env_state: bool) -> None:
+    """Record into `staging`, which becomes `root` once this returns (the metadata written last)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
     features = dataset_features(env, image_hw, cameras, env_state)
     t0 = time.time()
     ds = LeRobotDataset.create(
         repo_id=repo_id,
         fps=spec.fps,
         features=features,
-        root=root,
+        root=staging,
         robot_type=spec.robot_type,
         use_videos=True,
     )
@@ -183,6 +209,13 @@ def record_dataset(
             pool.terminate()
             pool.join()
         ds.finalize()
+    if n_ok == 0:
+        first = next(iter(errors.values()), None)
+        raise ValueError(
+            f"no episode of {env} was {'successful' if require_success else 'complete'} in {n_tried} attempt(s) "
+            f"(seeds {seed_start}..{seed_start + n_tried - 1}{f'; first error: {first}' if first else ''}), so "
+            f"nothing was written to {root}. Check --episode_length (the expert needs time to finish), try other "
+            "seeds (--seed_start), or keep unsuccessful episodes with --keep_failed.")
     elapsed = time.time() - t0
     rate = n_succ / max(n_tried, 1)
     meta = {
@@ -205,12 +238,11 @@ def record_dataset(
         "require_success": require_success,
         "seconds": round(elapsed, 2),
     }
-    write_recording_meta(root, meta)
+    write_recording_meta(staging, meta)
     print(f"[lerobot-psg-record] {env}: {n_ok} episodes written, success rate {rate:.1%} ({n_succ}/{n_tried}), "
           f"{elapsed:.1f} s -> {root}")
     if n_ok < num_episodes:
         print(f"[lerobot-psg-record] WARNING: only {n_ok}/{num_episodes} episodes within the seed budget")
-    return root
 
 
 def _bool(s: str) -> bool:

@@ -78,6 +78,20 @@ class Projector(nn.Module):
         return self.net(x.reshape(-1, x.shape[-1])).reshape(*lead, -1)
 
 
+IMAGE_RANGE_SLACK = 1e-3  # float rounding of an image decoded or resized in [0, 1]
+
+
+def check_image_range(x: torch.Tensor, key: str = "") -> None:
+    """Float frames are in [0, 1]: one in 0..255 (converted without scaling) or already normalized would be
+    encoded as something else entirely, without an error."""
+    low, high = torch.stack(torch.aminmax(x.detach())).tolist()  # one sync; NaN passes (callers name its key)
+    if low < -IMAGE_RANGE_SLACK or high > 1 + IMAGE_RANGE_SLACK:
+        raise ValueError(
+            f"float images{f' ({key})' if key else ''} must lie in [0, 1] (LeRobot's convention), got values in "
+            f"[{low:.3g}, {high:.3g}]. Pass uint8 frames (0..255) as they are, or divide float ones by 255; do not "
+            "normalize them (the encoder applies its own saved mean and std).")
+
+
 class ImageEncoder(nn.Module):
     def __init__(self, cfg: WorldModelConfig):
         super().__init__()
@@ -111,7 +125,11 @@ class ImageEncoder(nn.Module):
                 f"encoder expects {self.in_channels}-channel images, got {images.shape[1]} channels "
                 f"(shape {tuple(images.shape)}); images must be channel-first (C, H, W)"
             )
-        x = images.float() / 255.0 if images.dtype == torch.uint8 else images.to(self.image_mean.dtype)
+        if images.dtype == torch.uint8:
+            x = images.float() / 255.0
+        else:
+            x = images.to(self.image_mean.dtype)
+            check_image_range(x)
         if x.shape[-2:] != (self.image_size, self.image_size):
             x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True,
                               align_corners=False)
