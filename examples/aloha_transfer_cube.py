@@ -15,6 +15,8 @@ and print the success rate. Every command is printed before it runs, so each sta
 The presets live in configs/policy/aloha_transfer_cube_{cpu,gpu}.json (CLI flags per stage). Stages whose output
 already exists are skipped, so an interrupted run resumes where it stopped. `--stock_eval` also evaluates the same
 checkpoint on LeRobot's stock `--env.type=aloha` (480x640, shadows: slower, and visually unlike the fast env).
+A training stage killed mid-way (a session limit, Ctrl-C) resumes from its last checkpoint with LeRobot's
+`--resume=true` when the same command is run again.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -60,11 +63,41 @@ def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
             sys.stdout.buffer.write(chunk)
             sys.stdout.buffer.flush()
         returncode = proc.wait()
+    # Saved beside the logs, so a rerun after an interruption still reports the stages finished before it.
     timings[stage] = round(time.time() - t0, 1)
+    (log.parent / "timings.json").write_text(json.dumps(timings, indent=2))
     if returncode != 0:
         tail = log.read_text().splitlines()[-25:]
         raise SystemExit(f"[{stage}] failed (exit {returncode}); last lines of {log}:\n" + "\n".join(tail))
     print(f"[{stage}] done in {timings[stage]:.0f} s (log: {log})", flush=True)
+
+
+def checkpoint_step(output_dir: Path) -> int | None:
+    """The step of lerobot-train's last complete checkpoint in `output_dir` (LeRobot names checkpoint folders by step
+    and points `checkpoints/last` at the newest one only once it is written), or None."""
+    last = output_dir / "checkpoints" / "last"
+    if not (last / "pretrained_model" / "model.safetensors").is_file():
+        return None
+    return int(last.resolve().name)
+
+
+def train_stage(cmd: list, output_dir: Path, steps: int, log: Path, timings: dict, stage: str) -> None:
+    """A lerobot-train stage that survives an interrupted session: skipped when its last checkpoint is at `steps`,
+    resumed with LeRobot's --resume from the last checkpoint when it stopped before, started afresh otherwise."""
+    done = checkpoint_step(output_dir)
+    if done is not None and done >= steps:
+        print(f"[{stage}] already done ({output_dir}, step {done})", flush=True)
+        return
+    if done is not None:
+        config = output_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        print(f"[{stage}] resuming from step {done} of {steps}", flush=True)
+        run([cmd[0], f"--config_path={config}", "--resume=true", f"--steps={steps}"], log.with_suffix(".resumed.log"),
+            timings,
+            f"{stage} (resumed from step {done})")
+        return
+    if output_dir.exists():  # started but never checkpointed: nothing to keep
+        shutil.rmtree(output_dir)
+    run([*cmd, f"--output_dir={output_dir}"], log, timings, stage)
 
 
 def main() -> None:
@@ -89,6 +122,8 @@ def main() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1" if device == "cpu" else "8")
     os.environ.setdefault("MUJOCO_GL", "egl")
     timings: dict[str, float] = {}
+    if (out / "timings.json").is_file():  # stages finished by an earlier, interrupted run of the same command
+        timings = json.loads((out / "timings.json").read_text())
     common = [f"--policy.device={device}", "--wandb.enable=false"]
 
     data = out / "data"
@@ -105,10 +140,9 @@ def main() -> None:
     encoder = a.encoder_path
     if encoder is None:
         encoder = out / "world_model"
-        if not (encoder / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file():
-            flags = override(preset["pretrain"], "steps", a.pretrain_steps)
-            run([BIN / "lerobot-train", "--policy.type=psg_world_model", *dataset, *flags, *common,
-                 f"--output_dir={encoder}"], out / "pretrain.log", timings, "pretrain")
+        flags = override(preset["pretrain"], "steps", a.pretrain_steps)
+        train_stage([BIN / "lerobot-train", "--policy.type=psg_world_model", *dataset, *flags, *common],
+                    encoder, int(_flag(flags, "steps")), out / "pretrain.log", timings, "pretrain")
 
     train_data = dataset
     if "encode" in preset:  # a frozen encoder: encode every frame once, train the head on those outputs
@@ -122,10 +156,9 @@ def main() -> None:
 
     policy_dir = out / "policy"
     ckpt = policy_dir / "checkpoints" / "last" / "pretrained_model"
-    if not (ckpt / "model.safetensors").is_file():
-        flags = override(preset["train"], "steps", a.train_steps)
-        run([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
-             *flags, *common, f"--output_dir={policy_dir}"], out / "train.log", timings, "train")
+    flags = override(preset["train"], "steps", a.train_steps)
+    train_stage([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
+                 *flags, *common], policy_dir, int(_flag(flags, "steps")), out / "train.log", timings, "train")
 
     results = {}
     evals = [("eval", preset["eval"])]
