@@ -21,7 +21,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 from lerobot_psg.policy.encoded_dataset import READOUT_OUTPUT, encode_table, encoded_key, read_encoded_meta
-from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy, chunk_l1_loss
+from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy, check_finite, chunk_l1_loss
 from lerobot_psg.policy.processor_psg_jepa import make_psg_jepa_pre_post_processors
 from lerobot_psg.pretrain.statistics import read_columns
 
@@ -133,6 +133,11 @@ class PreloadedEncodedDataset:
             self.cache.visual = self.cache.visual.to(self.cache.action.device)
         self.bounds = tuple(b.to(self.cache.action.device) for b in episode_bounds(self.cache.episode))
         self.index = torch.as_tensor(columns["index"], device=self.cache.action.device)
+        # Once here, not at every training step: the table never changes.
+        for name, x in (("encoder outputs", self.cache.visual), (OBS_STATE, self.cache.state),
+                        (OBS_ENV_STATE, self.cache.env_state), (ACTION, self.cache.action)):
+            if x is not None:
+                check_finite(x, f"the encoded dataset's {name}", self.index)
 
     def __len__(self) -> int:
         return len(self.cache)

@@ -191,7 +191,7 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
                 f"{tuple(actions_hat.shape)} (B, chunk_size={self.config.chunk_size}, action_dim): the dataset's "
                 "action size or window does not fit the policy config (a --policy.path checkpoint trained on "
                 "another dataset?). Train a new policy on this dataset with --policy.type=psg_jepa.")
-        _check_finite(actions, ACTION, index)
+        check_finite(actions, ACTION, index)
         l1_loss = chunk_l1_loss(actions_hat, actions, is_pad)
         if not torch.isfinite(l1_loss):
             raise FloatingPointError(
@@ -210,10 +210,8 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
                                                                            cfg.chunk_size)
         task_ids = self._task_ids(batch.get("task"), len(actions), actions.device) if cfg.condition_on_task else None
         device = next(self.model.head.parameters()).device
+        # No per-step NaN check of the inputs: PreloadedEncodedDataset checked every frame once, when it loaded.
         moved = [None if x is None else x.to(device) for x in (visual, state, env_state, actions, is_pad)]
-        for x, key in zip(moved[:3], ("visual", OBS_STATE, OBS_ENV_STATE)):
-            if x is not None:
-                _check_finite(x, f"the preloaded {key}", batch["index"])
         actions_hat = self.model.decode(*moved[:3], task_ids)
         l1_loss = self._l1_loss(actions_hat, moved[3], moved[4], batch["index"])
         return l1_loss, {"l1_loss": l1_loss.item()}
@@ -234,7 +232,7 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         out = []
         for key in keys:
             x = _tensor(batch[key], key)
-            _check_finite(x, key, batch.get("index"))
+            check_finite(x, key, batch.get("index"))
             if x.ndim == 2:  # one frame: a still scene, as for images
                 x = torch.stack([x, x], dim=1)
             if x.shape[-1] != int(np.prod(shape)):
@@ -267,7 +265,7 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
                     f"{key} has {frame.shape[1]} channels (shape {tuple(frame.shape)}), but the policy was trained on "
                     f"{channels}-channel frames; images must be channel-first, (B, C, H, W)")
             if frame.is_floating_point():
-                _check_finite(frame, key)
+                check_finite(frame, key)
                 check_image_range(frame, key)
         self._vector_inputs(batch)
 
@@ -292,7 +290,7 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
                 raise ValueError(f"{key}: expected (B, C, H, W) or (B, 2, C, H, W) (earlier, current frame), got "
                                  f"{tuple(x.shape)}")
             if x.is_floating_point():
-                _check_finite(x, key, batch.get("index"))
+                check_finite(x, key, batch.get("index"))
             images.append(x)
         state, env_state = self._vector_inputs(batch)
         task_ids = None
@@ -427,7 +425,7 @@ def _current(batch: dict[str, Tensor], key: str, flag: str, fix: str, feature: P
                 "Evaluate with the robot or env the policy was trained on (the same state layout).")
         raise ValueError(f"{key} has shape {tuple(given.shape)}, but this policy was trained on {size} values of it "
                          f"per step: expected (B, {size}) (or (B, 2, {size}), the dataset's window). {hint}")
-    _check_finite(x, key, batch.get("index"))
+    check_finite(x, key, batch.get("index"))
     return x.to(dtype)
 
 
@@ -439,7 +437,7 @@ def _tensor(x, key: str) -> Tensor:
     return x
 
 
-def _check_finite(x: Tensor, key: str, index: Tensor | None = None) -> None:
+def check_finite(x: Tensor, key: str, index: Tensor | None = None) -> None:
     """NaN or inf in an input would come out as NaN actions, which a robot must never receive (and, in training, as
     NaN weights after the optimizer step)."""
     if not torch.isfinite(x).all():
