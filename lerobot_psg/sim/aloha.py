@@ -17,9 +17,7 @@ the sim-data notes (mocap placed at ``gripper (x) relpose^-1`` at reset, and a s
 
 from __future__ import annotations
 
-import atexit
 import collections
-import weakref
 from typing import Any, Sequence
 
 import gymnasium as gym
@@ -36,6 +34,7 @@ from gymnasium import spaces
 from lerobot_psg.sim.features import ALOHA_ARM_JOINT_IDX as ARM_JOINT_IDX
 from lerobot_psg.sim.features import ALOHA_CAMERAS, ENV_SPECS
 from lerobot_psg.sim.renderer_cache import apply_cheap_shading as shade_cheaply
+from lerobot_psg.sim.renderer_cache import free_before_exit, free_rendering_contexts
 
 ALOHA_TASKS = ("transfer_cube", "insertion")
 FPS = 50
@@ -121,22 +120,6 @@ def proprio_extra(physics) -> dict[str, np.ndarray]:
     }
 
 
-def free_rendering_contexts(physics) -> None:
-    """Free a dm_control physics' EGL/OpenGL contexts now; it makes new ones if it renders again."""
-    with physics._contexts_lock:
-        if physics._contexts:
-            physics._free_rendering_contexts()
-
-
-def _free_at_exit(physics_ref) -> None:
-    physics = physics_ref()
-    if physics is not None:
-        try:
-            free_rendering_contexts(physics)
-        except Exception:  # noqa: BLE001 - at exit, nothing is left to report to
-            pass
-
-
 def make_joint_physics(task: str):
     xml = {"transfer_cube": "bimanual_viperx_transfer_cube.xml", "insertion": "bimanual_viperx_insertion.xml"}
     if task not in xml:
@@ -217,10 +200,8 @@ class FastAlohaEnv(gym.Env):
         h, w = hw or self.image_hw
         frame = self.physics.render(height=h, width=w, camera_id=camera)
         if not self._exit_hook:
-            # dm_control makes the GL context at the first render and registers its own exit hook then; at exit that
-            # hook fails (an EGLError traceback per env, after the tests and after lerobot-eval) unless the context
-            # is already freed. Hooks run last-registered first, so this one, registered after, frees it before.
-            atexit.register(_free_at_exit, weakref.ref(self.physics))
+            # dm_control makes the GL context at the first render and registers its own exit hooks then
+            free_before_exit(physics=self.physics)
             self._exit_hook = True
         return frame
 

@@ -6,12 +6,11 @@ the two finger slides). Camera ``front`` is the env's own default view; the mode
 
 from __future__ import annotations
 
-import atexit
 from typing import Any
 
 import numpy as np
 
-from lerobot_psg.sim.renderer_cache import apply_cheap_shading, close_cached_renderers
+from lerobot_psg.sim.renderer_cache import apply_cheap_shading, free_before_exit
 
 ARM_JOINTS = [
     "robot0:shoulder_pan_joint",
@@ -52,8 +51,7 @@ class FetchRecorderEnv:
         mj = self._mujoco
         if self._renderer is None:
             self._renderer = mj.Renderer(self.model, height=self.hw[0], width=self.hw[1])
-            # registered after the EGL display's own exit hook, so that it runs before it
-            atexit.register(close_cached_renderers, _CACHE)
+            free_before_exit(cache=_CACHE)  # after the renderer made its context (and mujoco.egl its exit hook)
             from gymnasium_robotics.envs.fetch.fetch_env import DEFAULT_CAMERA_CONFIG
 
             cam = mj.MjvCamera()

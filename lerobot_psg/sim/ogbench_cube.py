@@ -11,14 +11,13 @@ Cheap shading (no shadows, no MSAA) is applied after the first (warm-up) reset, 
 
 from __future__ import annotations
 
-import atexit
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_psg.sim.renderer_cache import apply_cheap_shading, close_cached_renderers
+from lerobot_psg.sim.renderer_cache import apply_cheap_shading, free_before_exit
 
 CAMERA = "front"  # our name for OGBench's pixel camera ("front_pixels")
 N_TASKS = 5
@@ -96,7 +95,7 @@ def record_episode(
     key = (mode, h, cheap_shading)
     if key not in _CACHE:
         _CACHE[key] = make_cube_env("data_collection" if mode == "play" else "task", h, cheap_shading)
-        atexit.register(close_cached_renderers, _CACHE)
+        free_before_exit(cache=_CACHE)
     env = _CACHE[key]
     np.random.seed(seed)  # the oracle's noise uses the global numpy RNG
     if mode == "play":
