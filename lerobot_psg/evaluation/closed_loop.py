@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import time
+
 import numpy as np
 import torch
 
 from lerobot_psg.evaluation.action_chunks import split_chunk, unnormalize
+from lerobot_psg.evaluation.cem import CEMPlanner
 
 
 def _to_chw(image: np.ndarray) -> torch.Tensor:
@@ -33,6 +36,38 @@ class GCIDMPolicy:
         z = self.encoder.embed(_to_chw(image).to(self.device))
         out = self.planner(z, self.z_goal)[0].cpu().numpy().astype(np.float64)
         return unnormalize(split_chunk(out, self.chunk), self.mean, self.std)
+
+
+@dataclass
+class CEMPolicy:
+    """Frozen encoder + CEM over the same checkpoint's predictor; returns the raw actions of the chunk(s) it decided
+    to execute, (receding_horizon * frameskip, A). It keeps the latents it observed (one model step apart, since it
+    re-plans after every chunk when history > 1) and the chunks executed between them: the predictor's context."""
+
+    encoder: object  # FrozenEncoder with a world_model
+    planner: CEMPlanner
+    mean: np.ndarray
+    std: np.ndarray
+    history: int  # observed latents given to the predictor (CEMSettings.resolved_history)
+    device: str = "cpu"
+
+    def start(self, goal_image: np.ndarray) -> None:
+        self.z_goal = self.encoder.embed(_to_chw(goal_image).to(self.device))[0]
+        self.latents: list[torch.Tensor] = []
+        self.chunks: list[torch.Tensor] = []
+        self.planner.reset()
+
+    @torch.no_grad()
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        self.latents = (self.latents + [self.encoder.embed(_to_chw(image).to(self.device))[0]])[-self.history:]
+        self.chunks = self.chunks[-(len(self.latents) - 1):] if len(self.latents) > 1 else []  # those between them
+        chunk_dim = self.planner.init_std.shape[0]
+        context_actions = torch.stack(self.chunks) if self.chunks else torch.zeros(0, chunk_dim, device=self.device)
+        planned = self.planner.plan(torch.stack(self.latents), context_actions, self.z_goal)
+        if self.history > 1:  # one chunk per plan (CEMSettings.validate): the next context frame follows it
+            self.chunks.append(planned[0])
+        raw = planned.cpu().numpy().astype(np.float64).reshape(-1, len(self.mean))  # chunks in time order
+        return unnormalize(raw, self.mean, self.std)
 
 
 @dataclass
@@ -81,6 +116,32 @@ def run_episode(policy, episode, max_steps: int, execute: int | None = None) -> 
             if steps >= max_steps:
                 break
     return {"episode": episode.name, "success": False, "steps": steps}
+
+
+@dataclass
+class TimedPolicy:
+    """Any policy, with the wall time of its decisions (encoding the observation and planning) summed: the planning
+    cost per env step that GC-IDM and CEM are compared on. Encoding the goal once per episode is not counted."""
+
+    policy: object
+    seconds: float = 0.0
+
+    def start(self, goal_image: np.ndarray) -> None:
+        self.policy.start(goal_image)
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        actions = self.policy(image)
+        self.seconds += time.perf_counter() - t0
+        return actions
+
+
+def timed_success_rate(policy, episodes, max_steps: int, execute: int | None = None) -> tuple[float, float, list]:
+    """(success rate, planning wall time per executed env step in ms, runs)."""
+    timed = TimedPolicy(policy)
+    rate, runs = success_rate(timed, episodes, max_steps, execute)
+    steps = sum(r["steps"] for r in runs)
+    return rate, 1000.0 * timed.seconds / max(steps, 1), runs
 
 
 def success_rate(policy, episodes, max_steps: int, execute: int | None = None) -> tuple[float, list[dict]]:

@@ -1,11 +1,13 @@
-"""`lerobot-psg-plan`: GC-IDM goal-conditioned planning on frozen latents (paper Table 3 and its figure).
+"""`lerobot-psg-plan`: goal-conditioned planning on frozen latents (paper Table 3 and its figure), GC-IDM and CEM.
 
     lerobot-psg-plan --encoders=psg=<ckpt>,lewm=<ckpt> --dataset.repo_id=<repo> --dataset.root=<folder> \
         --env=ogbench_cube --epochs=5,10,25,100 --data_fractions=0.05,0.25,0.5,1.0 --seeds=0,1,2 \
-        --num_eval_episodes=200 --output_dir=outputs/plan
+        --num_eval_episodes=200 --planners=gcidm,cem --output_dir=outputs/plan
 
-For every encoder x data fraction x seed one planner is trained (constant LR, snapshots at each epoch count) and
-each snapshot is run closed loop on the same goal instances; a random policy on the same instances is the floor.
+GC-IDM: for every encoder x data fraction x seed one planner is trained (constant LR, snapshots at each epoch count)
+and each snapshot is run closed loop on the same goal instances. CEM (LeWM's planner, evaluation/cem.py) needs no
+training: it plans over each checkpoint's own predictor, once per seed, on the same instances. A random policy on
+the same instances is the floor. Every closed-loop run also records its planning wall time per env step.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_psg.evaluation.action_chunks import normalize
-from lerobot_psg.evaluation.closed_loop import GCIDMPolicy, RandomPolicy, success_rate
+from lerobot_psg.evaluation.cem import CEMPlanner, CEMSettings
+from lerobot_psg.evaluation.closed_loop import CEMPolicy, GCIDMPolicy, RandomPolicy, timed_success_rate
 from lerobot_psg.evaluation.common_cli import parse_floats, parse_ints, run_main, setup, split_list
 from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
 from lerobot_psg.evaluation.encoders import build_encoders, embed_all
@@ -31,6 +34,8 @@ from lerobot_psg.evaluation.split import subsample_episodes
 
 logger = logging.getLogger(__name__)
 
+PLANNER_CHOICES = ("gcidm", "cem")
+
 
 @dataclass
 class PlanConfig:
@@ -41,9 +46,12 @@ class PlanConfig:
     epochs: str = "5,10,25,100"
     data_fractions: str = "1.0,0.25"  # fractions of the training episodes
     seeds: str = "0,1,2"  # planner seeds (mean +- std over them)
-    chunk: int = 5  # actions predicted per planner call
-    execute: int | None = None  # actions run before re-planning; None: the whole chunk
+    planners: str = "gcidm"  # comma-separated: gcidm (trained GC-IDM), cem (CEM over the checkpoint's predictor)
+    chunk: int = 5  # GC-IDM: actions predicted per planner call
+    # GC-IDM and the random floor: actions run before re-planning; None: the whole chunk (CEM: --cem.receding_horizon)
+    execute: int | None = None
     planner: PlannerTraining = field(default_factory=PlannerTraining)
+    cem: CEMSettings = field(default_factory=CEMSettings)  # CEM's own options (--cem.samples=..., see cem.py)
     num_eval_episodes: int = 50
     max_steps: int = 200  # env steps per goal-reaching episode
     eval_seed_start: int = 1000  # sim envs: eval seeds, disjoint from the demo seeds (0..999)
@@ -78,15 +86,80 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
     return float(np.mean(values)), float(np.std(values))
 
 
+def parse_planners(value: str) -> list[str]:
+    planners = list(dict.fromkeys(split_list(value)))
+    unknown = [p for p in planners if p not in PLANNER_CHOICES]
+    if not planners or unknown:
+        raise ValueError(f"--planners={value!r}: choose one or more of {', '.join(PLANNER_CHOICES)}, comma-separated "
+                         "(e.g. --planners=gcidm,cem)")
+    return planners
+
+
+def check_cem_encoders(encoders, action_dim: int) -> None:
+    """CEM plans over a checkpoint's own predictor: at least one compared encoder must have one, trained on actions
+    of this dataset's size."""
+    with_wm = [e for e in encoders if e.world_model is not None]
+    if not with_wm:
+        raise ValueError("--planners includes cem, which plans over a world model's predictor, but none of --encoders "
+                         "is a psg_world_model checkpoint; add one (psg=<ckpt>,lewm=<ckpt>) or drop cem from "
+                         "--planners")
+    for e in with_wm:
+        if e.world_model.cfg.action_dim != action_dim:
+            raise ValueError(f"{e.label} was trained on {e.world_model.cfg.action_dim}-dim actions, the dataset has "
+                             f"{action_dim}: plan with it on the dataset it was trained on")
+
+
+def cem_results(cfg: PlanConfig, encoders, episodes, actions: np.ndarray, mean: np.ndarray, std: np.ndarray,
+                seeds: list[int]) -> dict:
+    """Per encoder: CEM's success and planning ms per env step for each seed (the sampling seed), mean and std.
+    Encoders without a predictor get a `skipped` reason instead."""
+    out: dict = {}
+    runs = [e for e in encoders if e.world_model is not None]
+    bar = tqdm(total=len(runs) * len(seeds) * len(episodes), desc="CEM goal episodes", unit="episode")
+    for enc in encoders:
+        wm = enc.world_model
+        if wm is None:
+            out[enc.label] = {"skipped": "no predictor (not a psg_world_model checkpoint)"}
+            continue
+        f = wm.cfg.frameskip
+        history = cfg.cem.resolved_history(wm.cfg.context_frames)
+        # One chunk is f env actions in time order (world_model/window.py), so per-dimension statistics tile f times.
+        action_std, low, high = (np.tile(v, f) for v in (actions.std(0), actions.min(0), actions.max(0)))
+        cell: dict = {"success": [], "ms_per_step": [], "frameskip": f, "history": history}
+        for s in seeds:
+            planner = CEMPlanner(wm, cfg.cem, action_std, low, high, seed=s, device=cfg.device)
+            policy = CEMPolicy(enc, planner, mean, std, history, cfg.device)
+            rate, ms, _ = timed_success_rate(policy, _counted(episodes, bar), cfg.max_steps)
+            cell["success"].append(rate)
+            cell["ms_per_step"].append(ms)
+        cell["success_mean"], cell["success_std"] = _mean_std(cell["success"])
+        cell["ms_per_step_mean"], cell["ms_per_step_std"] = _mean_std(cell["ms_per_step"])
+        out[enc.label] = cell
+    bar.close()
+    return out
+
+
+def _counted(episodes, bar):
+    for ep in episodes:
+        yield ep
+        bar.update(1)
+
+
 def plan(cfg: PlanConfig) -> dict:
     setup(cfg.split_seed)
+    planners = parse_planners(cfg.planners)
     epochs, fractions, seeds = parse_ints(cfg.epochs), parse_floats(cfg.data_fractions), parse_ints(cfg.seeds)
     if not epochs or min(epochs) < 1 or not seeds or not fractions:
         raise ValueError("--epochs, --data_fractions and --seeds need at least one value each (epochs >= 1)")
+    if "cem" in planners:
+        cfg.cem.validate()
     table = load_frame_table(cfg.dataset)
     env = detect_env(cfg.dataset.repo_id, str(table.root), table.features) if cfg.env == "auto" else cfg.env
     if env not in ENV_CHOICES:
         raise ValueError(f"unknown env {env!r}; choose one of {ENV_CHOICES}")
+    if "cem" in planners and env == "none":
+        raise ValueError("CEM has no offline metric, it is scored closed loop only: pass --env=<one of "
+                         f"{', '.join(c for c in ENV_CHOICES if c != 'none')}> or drop cem from --planners")
     encoders = build_encoders(split_list(cfg.encoders), device=cfg.device, timm_image_size=cfg.timm_image_size,
                               seed=cfg.split_seed)
     table = resolve_camera(table, encoders, cfg.dataset.camera_key)
@@ -98,24 +171,57 @@ def plan(cfg: PlanConfig) -> dict:
     mean, std = table.action_mean_std("action")
     raw_actions = table.column("action")
     actions = normalize(raw_actions, mean, std)
+    if "cem" in planners:
+        check_cem_encoders(encoders, actions.shape[1])
     latents = embed_all(encoders, iterate_images(table, cfg.dataset.repo_id, batch_size=cfg.batch_size), len(table),
                         cfg.device)
     episodes = goal_episodes(cfg, env, table, test_ids) if env != "none" else []
 
     results: dict = {"random_policy": {}, "encoders": {}}
     if episodes:
-        rates = []
+        rates, times = [], []
         for s in seeds:
             rp = RandomPolicy(mean, std, raw_actions.min(0), raw_actions.max(0), cfg.chunk, seed=s)
-            rates.append(success_rate(rp, episodes, cfg.max_steps, cfg.execute)[0])
-        results["random_policy"] = {"success": rates, "mean": float(np.mean(rates)), "std": float(np.std(rates))}
+            rate, ms, _ = timed_success_rate(rp, episodes, cfg.max_steps, cfg.execute)
+            rates.append(rate)
+            times.append(ms)
+        results["random_policy"] = {"success": rates, "mean": float(np.mean(rates)), "std": float(np.std(rates)),
+                                    "ms_per_step": times}
+    if "gcidm" in planners:
+        results["encoders"] = gcidm_results(cfg, encoders, latents, actions, table.episode, train_ids, test_ids,
+                                            episodes, mean, std, epochs, fractions, seeds)
+    if "cem" in planners:
+        results["cem"] = cem_results(cfg, encoders, episodes, actions, mean, std, seeds)
+
+    out = Path(cfg.output_dir)
+    write_json(out / "plan.json", {
+        "config": {**vars(cfg), "dataset": vars(cfg.dataset), "planner": vars(cfg.planner), "cem": vars(cfg.cem)},
+        "env": env, "planners": planners, "encoders": {e.label: e.spec for e in encoders},
+        "split": {"train_episodes": train_ids.tolist(), "test_episodes": test_ids.tolist(),
+                  "leak_check": split.leak_check}, "camera": table.camera_key,
+        "goal_instances": [ep.name for ep in episodes], "results": results})
+    md = render_markdown(results, env, epochs, fractions, seeds, len(episodes), cfg, planners)
+    (out / "plan.md").write_text(md)
+    written = [out / "plan.json", out / "plan.md"]
+    if "gcidm" in planners:
+        write_plots(results, epochs, fractions, out, metric="success" if episodes else "offline_mse")
+        written += [out / "plan_vs_epochs.png", out / "plan_vs_data.png"]
+    print(md)
+    print(f"wrote {', '.join(map(str, written))}")
+    return results
+
+
+def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_ids, test_ids, episodes, mean, std,
+                  epochs, fractions, seeds) -> dict:
+    """Per encoder, data fraction and epoch count: success, planning ms per env step and offline MSE per seed."""
+    results: dict = {}
     bar = tqdm(total=len(encoders) * len(fractions) * len(seeds) * max(epochs), desc="training planners",
                unit="epoch")
     for enc in encoders:
-        data = PlannerData(latents[enc.label], actions, table.episode, cfg.chunk)
-        per_enc = results["encoders"].setdefault(enc.label, {})
+        data = PlannerData(latents[enc.label], actions, episode, cfg.chunk)
+        per_enc = results.setdefault(enc.label, {})
         for frac in fractions:
-            cell: dict = {str(e): {"success": [], "offline_mse": []} for e in epochs}
+            cell: dict = {str(e): {"success": [], "offline_mse": [], "ms_per_step": []} for e in epochs}
             for s in seeds:
                 used = subsample_episodes(train_ids, frac, seed=s)
                 snaps = train_gcidm(data, used, epochs, cfg.planner, seed=s, device=cfg.device, progress=bar)
@@ -126,35 +232,29 @@ def plan(cfg: PlanConfig) -> dict:
                                            cfg.device))
                     if episodes:
                         policy = GCIDMPolicy(enc, planner, mean, std, cfg.chunk, cfg.device)
-                        cell[str(e)]["success"].append(success_rate(policy, episodes, cfg.max_steps, cfg.execute)[0])
+                        rate, ms, _ = timed_success_rate(policy, episodes, cfg.max_steps, cfg.execute)
+                        cell[str(e)]["success"].append(rate)
+                        cell[str(e)]["ms_per_step"].append(ms)
             for e in cell.values():
                 e["success_mean"], e["success_std"] = _mean_std(e["success"]) if e["success"] else (None, None)
+                e["ms_per_step_mean"], e["ms_per_step_std"] = (_mean_std(e["ms_per_step"]) if e["ms_per_step"]
+                                                               else (None, None))
                 e["offline_mse_mean"], e["offline_mse_std"] = _mean_std(e["offline_mse"])
             per_enc[str(frac)] = cell
     bar.close()
-
-    out = Path(cfg.output_dir)
-    write_json(out / "plan.json", {
-        "config": {**vars(cfg), "dataset": vars(cfg.dataset), "planner": vars(cfg.planner)}, "env": env,
-        "encoders": {e.label: e.spec for e in encoders},
-        "split": {"train_episodes": train_ids.tolist(), "test_episodes": test_ids.tolist(),
-                  "leak_check": split.leak_check}, "camera": table.camera_key,
-        "goal_instances": [ep.name for ep in episodes], "results": results})
-    md = render_markdown(results, env, epochs, fractions, seeds, len(episodes), cfg)
-    (out / "plan.md").write_text(md)
-    write_plots(results, epochs, fractions, out, metric="success" if episodes else "offline_mse")
-    print(md)
-    print(f"wrote {out / 'plan.json'}, {out / 'plan.md'}, {out / 'plan_vs_epochs.png'}, {out / 'plan_vs_data.png'}")
     return results
 
 
-def render_markdown(results, env, epochs, fractions, seeds, n_goals, cfg) -> str:
-    parts = [f"# GC-IDM planning on frozen latents\n\nDataset `{cfg.dataset.repo_id}`, env `{env}`, "
+def render_markdown(results, env, epochs, fractions, seeds, n_goals, cfg, planners=("gcidm",)) -> str:
+    only_gcidm = list(planners) == ["gcidm"]  # the report as it was before CEM, unchanged
+    prefix = "" if only_gcidm else "GC-IDM "
+    parts = [f"# {'GC-IDM planning' if only_gcidm else 'Planning'} on frozen latents\n\n"
+             f"Dataset `{cfg.dataset.repo_id}`, env `{env}`, "
              f"{n_goals} goal instances, planner seeds {seeds}, chunk {cfg.chunk}, max {cfg.max_steps} env steps."]
     rnd = results["random_policy"]
     for metric, title, scale in (("success", "Success rate (%)", 100.0), ("offline_mse", "Held-out action MSE "
                                  "(normalized units, hindsight goals)", 1.0)):
-        if metric == "success" and not n_goals:
+        if "gcidm" not in planners or metric == "success" and not n_goals:
             continue
         for frac in fractions:
             rows = []
@@ -166,9 +266,44 @@ def render_markdown(results, env, epochs, fractions, seeds, n_goals, cfg) -> str
                                        for e in epochs])
             if metric == "success" and rnd:
                 rows.append(["random policy"] + [f"{100 * rnd['mean']:.1f}±{100 * rnd['std']:.1f}"] * len(epochs))
-            parts.append(f"**{title}, {100 * frac:g}% of the training episodes** (mean ± std over seeds)\n\n"
+            parts.append(f"**{prefix}{title}, {100 * frac:g}% of the training episodes** (mean ± std over seeds)\n\n"
                          + markdown_table(["Epochs", *map(str, epochs)], rows))
+    if "cem" in planners:
+        parts.append(planners_side_by_side(results, epochs, fractions, seeds, cfg, planners))
     return "\n\n".join(parts) + "\n"
+
+
+def _pm(mean, std, scale: float = 1.0, digits: int = 1) -> str:
+    return "n/a" if mean is None else f"{scale * mean:.{digits}f}±{scale * std:.{digits}f}"
+
+
+def planners_side_by_side(results, epochs, fractions, seeds, cfg, planners) -> str:
+    """One row per encoder and planner: GC-IDM at its largest epoch count and data fraction (its sweep is in the
+    tables above), CEM once (it is not trained, so epochs and fractions do not apply), the random floor last."""
+    c = cfg.cem
+    e, frac = str(max(epochs)), str(max(fractions))
+    rows = []
+    for label, cem in results["cem"].items():
+        if "gcidm" in planners:
+            g = results["encoders"][label][frac][e]
+            rows.append([label, "GC-IDM", _pm(g["success_mean"], g["success_std"], 100.0),
+                         _pm(g["ms_per_step_mean"], g["ms_per_step_std"], digits=2),
+                         f"{e} epochs on {100 * float(frac):g}% of the training episodes"])
+        if "skipped" in cem:
+            rows.append([label, "CEM", "n/a", "n/a", cem["skipped"]])
+        else:
+            rows.append([label, "CEM", _pm(cem["success_mean"], cem["success_std"], 100.0),
+                         _pm(cem["ms_per_step_mean"], cem["ms_per_step_std"], digits=2),
+                         f"none; {cem['history']} context frame(s), frameskip {cem['frameskip']}"])
+    rnd = results["random_policy"]
+    if rnd:
+        rows.append(["random policy", "-", _pm(rnd["mean"], rnd["std"], 100.0),
+                     _pm(*_mean_std(rnd["ms_per_step"]), digits=2), "none"])
+    return (f"**Planners side by side** (success rate %, planning wall time per env step in ms on `{cfg.device}`, "
+            f"mean ± std over seeds {seeds}). CEM: {c.samples} samples, {c.elites} elites, {c.iterations} "
+            f"iterations, horizon {c.horizon} model steps, {c.receding_horizon} chunk(s) executed per plan, cost = "
+            "squared distance of the last predicted latent to the goal latent.\n\n"
+            + markdown_table(["Encoder", "Planner", "Success (%)", "ms / env step", "Planner training"], rows))
 
 
 def write_plots(results, epochs, fractions, out: Path, metric: str) -> None:
