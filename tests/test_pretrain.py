@@ -235,3 +235,31 @@ def test_a_dataset_without_recording_facts_warns_which_flag_is_missing(synthetic
         policy = make(synthetic_dataset)
     assert policy.config.joint_indices is None
     assert "--policy.joint_indices" in caplog.text
+
+
+def test_lerobot_windows_only_the_keys_the_world_model_reads(synthetic_dataset, tmp_path):
+    """Each windowed key is one HF-dataset query per sample (lerobot_psg/dataset_windows.py): probe targets and
+    cameras the world model does not train on come back as single frames."""
+    from lerobot.datasets import factory
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from synthetic_data import make_synthetic_dataset
+
+    from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+
+    def resolve_delta_timestamps(cfg, meta):  # looked up at call time, as make_dataset does
+        return factory.resolve_delta_timestamps(cfg, meta)
+
+    meta = LeRobotDatasetMetadata("local/synthetic_arm", root=synthetic_dataset)
+    assert "observation.ee_pos" in meta.features
+    windows = resolve_delta_timestamps(PSGWorldModelConfig(frameskip=2), meta)
+    assert set(windows) == {"observation.images.top", "observation.state", "action"}
+    assert len(windows["observation.images.top"]) == 4 and len(windows["action"]) == 6
+    grounded_on_ee = PSGWorldModelConfig(frameskip=2, state_keys=["observation.state", "observation.ee_pos"])
+    assert "observation.ee_pos" in resolve_delta_timestamps(grounded_on_ee, meta)
+
+    two_cameras = make_synthetic_dataset(tmp_path / "two", num_episodes=1, length=12, extra_cameras=("side",))
+    meta2 = two_cameras.meta
+    assert set(resolve_delta_timestamps(PSGWorldModelConfig(frameskip=2), meta2)) >= {"observation.images.top"}
+    assert "observation.images.side" not in resolve_delta_timestamps(PSGWorldModelConfig(frameskip=2), meta2)
+    assert "observation.images.top" not in resolve_delta_timestamps(
+        PSGWorldModelConfig(frameskip=2, camera_key="observation.images.side"), meta2)

@@ -9,11 +9,23 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_psg import dataset_windows
 from lerobot_psg.errors import PSGConfigError
+from lerobot_psg.recording_meta import read_recording_meta
 from lerobot_psg.presets import adamw_preset, cosine_warmup_preset, encoder_normalization_mapping
 from lerobot_psg.world_model.config import (GEOMETRY_FIELDS, SIZE_PRESETS, WorldModelConfig, load_variant,
                                             variant_names)
 from lerobot_psg.world_model.window import action_offsets, frame_offsets, window_span
+
+
+def pick_camera(camera_key: str | None, cameras: list[str], recording: dict) -> str | None:
+    """The camera the world model trains on: the flag, else the recording's default camera (recording_meta), else
+    the dataset's first camera."""
+    if camera_key is not None:
+        return camera_key
+    if recording.get("default_camera") in cameras:
+        return recording["default_camera"]
+    return cameras[0] if cameras else None
 
 
 @PreTrainedConfig.register_subclass("psg_world_model")
@@ -68,6 +80,7 @@ class PSGWorldModelConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        dataset_windows.install()  # windows for the keys this stage reads only (see windowed_keys)
         if self.variant not in variant_names():
             raise PSGConfigError(f"Unknown variant {self.variant!r}. Choose one of: {', '.join(variant_names())}")
         if self.model_size not in SIZE_PRESETS:
@@ -100,6 +113,12 @@ class PSGWorldModelConfig(PreTrainedConfig):
     def reward_delta_indices(self) -> None:
         return None
 
+    def windowed_keys(self, ds_meta) -> set[str]:
+        """What the world model reads as windows: its camera, its state keys, the action. LeRobot windows only these
+        (lerobot_psg/dataset_windows.py); other keys (probe targets, other cameras) stay single frames, unread."""
+        return {pick_camera(self.camera_key, list(ds_meta.camera_keys), read_recording_meta(ds_meta.root)),
+                *self.state_keys, "action"}
+
     @property
     def drop_n_last_frames(self) -> int:
         # Never sample a window that runs past its episode's end: no padded frame reaches any loss term.
@@ -115,8 +134,7 @@ class PSGWorldModelConfig(PreTrainedConfig):
         cameras = list(self.image_features)
         if not cameras:
             raise ValueError("psg_world_model needs a camera: the dataset has no observation.images.* feature")
-        if self.camera_key is None:
-            self.camera_key = cameras[0]
+        self.camera_key = pick_camera(self.camera_key, cameras, {})
         if self.camera_key not in cameras:
             raise ValueError(f"camera_key {self.camera_key!r} is not in the dataset. Available cameras: "
                              f"{cameras}. Pass --policy.camera_key=<one of them>.")

@@ -13,7 +13,7 @@ from torch import Tensor
 from lerobot.policies.pretrained import PreTrainedPolicy
 
 from lerobot_psg.errors import CheckpointError, NotAPolicyError
-from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig, pick_camera
 from lerobot_psg.recording_meta import RECORDING_FILE, read_recording_meta
 from lerobot_psg.training_rng import TrainingRNG, TrainingRNGMixin
 from lerobot_psg.pretrain.statistics import delta_q_statistics, episode_lengths
@@ -27,8 +27,8 @@ def _take_recording_defaults(config: PSGWorldModelConfig, root) -> None:
     """Fill what the user left unset from what the recording knows (meta/psg_recording.json); a flag always wins.
     The resolved values are saved in the checkpoint's config.json, so consumers never need the dataset for them."""
     facts = read_recording_meta(root)
-    if config.camera_key is None and facts.get("default_camera") in config.image_features:
-        config.camera_key = facts["default_camera"]
+    if config.camera_key is None:
+        config.camera_key = pick_camera(None, list(config.image_features), facts)
     if config.joint_indices is None:
         if facts.get("joint_indices"):
             config.joint_indices = list(facts["joint_indices"])
