@@ -1,0 +1,39 @@
+"""A generated section of docs/results.md between two HTML-comment markers (one home for how the benchmarks' --report
+writes it): the text outside the markers is never touched, a missing section is appended under its heading."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+RESULTS_MD = REPO / "docs" / "results.md"
+
+
+def markers(name: str) -> tuple[str, str]:
+    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+
+
+def write_section(name: str, heading: str, body: str, results_md: Path = RESULTS_MD) -> Path:
+    """Replace what lies between `name`'s markers in `results_md` with `body`, or append `heading` and the marked
+    body when the markers are not there yet (the file is created if missing)."""
+    begin, end = markers(name)
+    text = results_md.read_text() if results_md.is_file() else ""
+    if (begin in text) != (end in text) or (begin in text and text.index(begin) > text.index(end)):
+        raise SystemExit(f"{results_md} has a broken {name} section (one of {begin} / {end} missing or out of "
+                         "order); fix the markers by hand, then rerun --report")
+    if begin in text:
+        text = text[: text.index(begin) + len(begin)] + "\n" + body + "\n" + text[text.index(end):]
+    else:
+        text += f"\n## {heading}\n\n{begin}\n{body}\n{end}\n"
+    results_md.parent.mkdir(parents=True, exist_ok=True)
+    results_md.write_text(text)
+    return results_md
+
+
+def git_commit(short: bool = True) -> str:
+    """The repository's HEAD commit, with `+dirty` when tracked files differ from it."""
+    args = ["git", "-C", str(REPO), "rev-parse", *(["--short"] if short else []), "HEAD"]
+    commit = subprocess.run(args, capture_output=True, text=True).stdout.strip() or "unknown"
+    dirty = subprocess.run(["git", "-C", str(REPO), "diff", "--quiet", "HEAD", "--"], capture_output=True).returncode
+    return commit + ("+dirty" if dirty == 1 else "")

@@ -1,0 +1,868 @@
+"""The reproduction study of issue 10: psg vs lewm vs action_idm (three seeds, two datasets), the four ablations,
+random-init and raw-pixel floors, every evaluation on episodes that no encoder was pretrained on.
+
+Every stage is one call of the project's own CLIs, printed before it runs:
+
+1. data      lerobot-psg-record: ALOHA transfer cube (--randomize, the cube pose via --env_state) and OGBench cube
+             play data
+2. pretrain  lerobot-train --policy.type=psg_world_model --policy.variant=<v> --dataset.eval_split=0.2 (LeRobot
+             holds the last 20% of the episodes out; the evaluations read that from each train_config.json and
+             test on exactly those)
+3. probe     lerobot-psg-probe: linear and MLP probes, Pearson r (Tables 1-2), with the random-init / pixel floors
+   rollout   lerobot-psg-rollout: open-loop latent error by horizon
+   plan      lerobot-psg-plan: GC-IDM (planner epochs x data fraction, Table 3) and CEM where the CLI has it,
+             OGBench cube
+4. --report  a docs/results.md section between the study's markers, generated from the stages' own JSON outputs
+
+A finished stage is skipped, so the same command run again goes on where it stopped (over several sittings); a
+pretraining run stopped mid-way resumes from its last checkpoint with LeRobot's --resume. What each invocation
+did is appended to <out>/stage_log.jsonl.
+
+    python benchmarks/study.py --preset cpu --dry_run    # the stages and their exact commands, nothing run
+    python benchmarks/study.py --preset cpu              # run the study, or go on with it
+    python benchmarks/study.py --preset cpu --report     # docs/results.md section and docs/img/ plots
+    python benchmarks/study.py --preset smoke            # the whole pipeline on tiny settings (minutes)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import re
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
+from aloha_transfer_cube import checkpoint_step, run, train_stage  # noqa: E402
+from results_section import REPO, RESULTS_MD, git_commit, write_section  # noqa: E402
+
+BIN = Path(sys.executable).parent
+KINDS = ("data", "pretrain", "probe", "rollout", "plan")
+EVAL_JSON = {"probe": "probes.json", "rollout": "rollout.json", "plan": "plan.json"}
+NO_VERDICT = "no verdict"
+DATASET_NAMES = {"aloha_transfer_cube": "ALOHA transfer cube", "ogbench_cube": "OGBench cube (play)"}
+
+# Section 9's main job: 1500 steps of this recipe (model_size=cpu, batch 16, one loader worker) in 1232 s on this
+# 2-core machine with two to four other jobs on it, i.e. about 20 minutes a run; and the same step count as the
+# runs of sections 7-8, so the study's numbers sit beside theirs.
+CPU_PRETRAIN_STEPS = 1500
+
+PRESETS: dict[str, dict] = {
+    "cpu": {
+        "description": "fits the 2-core CPU: section 7's pretraining recipe, each pretraining run about 20 minutes",
+        "device": "cpu",
+        "datasets": {
+            "aloha_transfer_cube": {"episodes": 300, "record": ["--image_size=72x96", "--cameras=top", "--randomize",
+                                                                "--env_state"]},
+            "ogbench_cube": {"episodes": 300, "record": ["--image_size=64"]},  # object pose always recorded
+        },
+        "record": ["--num_workers=2"],
+        "eval_split": 0.2,
+        "seeds": [0, 1, 2],
+        "encoders": ["psg", "lewm", "action_idm"],
+        "ablations": ["adjacent", "endpoint", "no_state", "no_transition"],
+        "ablation_dataset": "ogbench_cube",
+        "ablation_evals": ["probe", "rollout"],  # their planning is left to the gpu preset (CPU time)
+        "steps": CPU_PRETRAIN_STEPS,
+        "pretrain": ["--policy.model_size=cpu", "--policy.frameskip=5", "--policy.optimizer_lr=5e-4",
+                     "--policy.scheduler_warmup_steps=100", "--policy.sigreg_num_proj=256", "--batch_size=16",
+                     "--num_workers=1", "--log_freq=100", "--save_freq=250"],
+        "precision": "float32 (CPU)",
+        "floors": ["random:cpu", "pixels:16"],
+        # Probes fit on the last 60 pretraining episodes and test on the 60 held-out ones (as in section 7): every
+        # probe stage encodes 120 episodes instead of 300.
+        "probe_fit_episodes": 60,
+        "probe": ["--mlp_steps=2000"],
+        "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30"],
+        "plan_dataset": "ogbench_cube",
+        "plan": ["--env=ogbench_cube", "--epochs=5,25", "--data_fractions=0.25,1.0", "--num_eval_episodes=20",
+                 "--max_steps=200"],
+        "plan_seeds": [0],  # planner seeds per world-model seed; the spread reported is over world-model seeds
+        # LeWM's CEM (300 samples, 30 elites, 30 iterations) costs about 9x this per env decision on 2 cores.
+        "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
+        # Seconds per stage, for the dry run's estimate: pretrain is section 9's measurement; data is section 7's
+        # recording rate (200 demos in 742 s, 2 workers) and a 3-episode OGBench timing here (6.6 s per episode,
+        # 1 worker); the evaluations are guesses, not measured at this scale.
+        "estimate_s": {"data": 1300, "pretrain": 1230, "probe": 900, "rollout": 300, "plan": 1500},
+    },
+    "gpu": {
+        "description": "LeWM scale on one GPU: 224 px ViT-tiny (model_size=lewm), batch 128, LeWM's optimizer",
+        "device": "cuda",
+        "datasets": {
+            "aloha_transfer_cube": {"episodes": 300, "record": ["--image_size=224", "--cameras=top", "--randomize",
+                                                                "--env_state"]},
+            "ogbench_cube": {"episodes": 300, "record": ["--image_size=224"]},
+        },
+        "record": ["--num_workers=8"],
+        "eval_split": 0.2,
+        "seeds": [0, 1, 2],
+        "encoders": ["psg", "lewm", "action_idm"],
+        "ablations": ["adjacent", "endpoint", "no_state", "no_transition"],
+        "ablation_dataset": "ogbench_cube",
+        "ablation_evals": ["probe", "rollout", "plan"],
+        "steps": 10000,  # not timed: no GPU was lent to the session that wrote this preset
+        # Optimizer and schedule: psg_world_model's defaults, which are LeWM's (AdamW 5e-5, warmup 1000, cosine).
+        "pretrain": ["--policy.model_size=lewm", "--policy.frameskip=5", "--batch_size=128", "--num_workers=8",
+                     "--log_freq=100", "--save_freq=1000"],
+        # Not bf16: psg_world_model has no `dtype` field, so lerobot-train runs it in float32, and its
+        # --policy.use_amp=true autocasts to torch's CUDA default, float16, not bf16. (The plain-PyTorch
+        # benchmarks/pretrain_throughput.py --dtype bf16 does run the model in bf16.)
+        "precision": "float32 (bf16 is not reachable through lerobot-train for psg_world_model; see the preset)",
+        "floors": ["random:lewm", "pixels:16"],
+        "probe_fit_episodes": None,
+        "probe": ["--mlp_steps=2000", "--device=cuda"],
+        "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--device=cuda"],
+        "plan_dataset": "ogbench_cube",
+        "plan": ["--env=ogbench_cube", "--epochs=5,10,25,100", "--data_fractions=0.05,0.25,0.5,1.0",
+                 "--num_eval_episodes=50", "--max_steps=200", "--device=cuda"],
+        "plan_seeds": [0],
+        "cem": [],  # LeWM's own settings (the CLI's defaults)
+        "estimate_s": {"data": 900, "pretrain": 3600, "probe": 600, "rollout": 120, "plan": 3600},  # guesses
+    },
+    "smoke": {
+        "description": "the whole pipeline on tiny settings (4 short episodes, 4 steps, one seed): it proves the "
+                       "stages run, nothing about the methods",
+        "device": "cpu",
+        "datasets": {
+            "aloha_transfer_cube": {"episodes": 4, "record": ["--image_size=32", "--cameras=top", "--randomize",
+                                                              "--env_state", "--episode_length=40",
+                                                              "--keep_failed"]},
+            "ogbench_cube": {"episodes": 4, "record": ["--image_size=32", "--episode_length=40", "--keep_failed"]},
+        },
+        "record": ["--num_workers=1"],
+        "eval_split": 0.25,  # 1 of the 4 episodes
+        "seeds": [0],
+        "encoders": ["psg", "lewm", "action_idm"],
+        "ablations": ["adjacent", "endpoint", "no_state", "no_transition"],
+        "ablation_dataset": "ogbench_cube",
+        "ablation_evals": ["probe", "rollout"],
+        "steps": 4,
+        "pretrain": ["--policy.model_size=tiny", "--policy.frameskip=2", "--policy.sigreg_num_proj=64",
+                     "--batch_size=4", "--num_workers=0", "--log_freq=2", "--save_freq=2"],
+        "precision": "float32 (CPU)",
+        "floors": ["random:tiny", "pixels:8"],
+        "probe_fit_episodes": None,
+        "probe": ["--mlp_steps=20"],
+        "rollout": ["--num_segments=8", "--horizons=1,2"],
+        "plan_dataset": "ogbench_cube",
+        "plan": ["--env=ogbench_cube", "--epochs=1", "--data_fractions=1.0", "--num_eval_episodes=2",
+                 "--max_steps=10", "--planner.hidden=16"],
+        "plan_seeds": [0],
+        "cem": ["--cem.samples=8", "--cem.elites=2", "--cem.iterations=1", "--cem.horizon=2"],
+        "estimate_s": {"data": 20, "pretrain": 20, "probe": 30, "rollout": 25, "plan": 30},
+    },
+}
+# Where each preset's report goes: the smoke run proves nothing, so its section stays beside its outputs.
+REPORT_IN_DOCS = ("cpu", "gpu")
+
+
+@dataclass
+class Stage:
+    id: str  # e.g. pretrain/ogbench_cube/psg_s0; also its log's name
+    kind: str
+    dataset: str
+    cmd: list[str]  # ends with the output flag (--root= / --output_dir=)
+    output: Path
+    seed: int | None = None
+    variant: str | None = None
+    steps: int | None = None  # pretrain
+    needs: list[str] = field(default_factory=list)  # stage ids whose outputs this one reads
+    checkpoints: list[Path] = field(default_factory=list)  # eval: the pretraining runs it reads
+
+    @property
+    def log_name(self) -> str:
+        return self.id.replace("/", ".") + ".log"
+
+    def done(self) -> bool:
+        if self.kind == "data":
+            return (self.output / "meta" / "info.json").is_file()
+        if self.kind == "pretrain":
+            step = checkpoint_step(self.output)
+            return step is not None and step >= self.steps
+        if read_json(self.output / EVAL_JSON[self.kind]) is None or self.recorded_cmd() != self.cmd:
+            return False
+        # A checkpoint trained further after this evaluation (a preset with more steps) makes it stale too.
+        made = (self.output / "stage_command.json").stat().st_mtime
+        weights = [c / "checkpoints" / "last" / "pretrained_model" / "model.safetensors" for c in self.checkpoints]
+        return all(not w.is_file() or w.stat().st_mtime <= made for w in weights)
+
+    def recorded_cmd(self) -> list[str] | None:
+        """The command an evaluation's output came from: a changed preset makes its output stale, not done."""
+        cmd = read_json(self.output / "stage_command.json")
+        return cmd.get("cmd") if cmd else None
+
+    def shell(self) -> str:
+        return " ".join(shlex.quote(str(c)) for c in self.cmd)
+
+
+def read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):  # missing, or cut short by a kill
+        return None
+
+
+def episodes_arg(episodes) -> str:
+    return f"--dataset.episodes=[{','.join(map(str, episodes))}]"
+
+
+def recorded_episodes(root: Path, planned: int) -> int:
+    """The episodes the recorder wrote (it can write fewer when the expert fails often), else the planned count."""
+    info = read_json(root / "meta" / "info.json")
+    return int(info["total_episodes"]) if info else planned
+
+
+@lru_cache(maxsize=1)
+def plan_cli_planners() -> tuple[str, ...]:
+    """The planners the installed lerobot-psg-plan offers (what its --help lists under --planners), read from its
+    config class: ('gcidm',) for a CLI from before CEM, which has no --planners flag at all."""
+    from dataclasses import fields
+
+    try:
+        from lerobot_psg.evaluation import plan_cli
+    except Exception as e:  # noqa: BLE001 - a broken CLI fails its own stage, with its own message, not the dry run
+        print(f"[study] WARNING: lerobot-psg-plan does not import ({e!r}); assuming GC-IDM only", file=sys.stderr)
+        return ("gcidm",)
+    if "planners" not in {f.name for f in fields(plan_cli.PlanConfig)}:
+        return ("gcidm",)
+    return tuple(getattr(plan_cli, "PLANNER_CHOICES", ("gcidm",)))
+
+
+def resolve_planners(requested: str | None) -> list[str]:
+    available = plan_cli_planners()
+    if requested is None:
+        return list(available)
+    planners = [p for p in requested.split(",") if p]
+    missing = [p for p in planners if p not in available]
+    if not planners or missing:
+        raise SystemExit(f"--planners={requested!r}: this lerobot-psg-plan offers {', '.join(available)} "
+                         f"(see `lerobot-psg-plan --help`)")
+    return planners
+
+
+def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage]:
+    """Every stage of the study in the order it runs: both datasets, then per seed the pretraining runs and their
+    evaluations (so a study stopped early already has whole seeds), then the ablations and theirs."""
+    from lerobot_psg.sim.features import ENV_SPECS
+    from lerobot_psg.world_model.config import variant_names
+
+    p = PRESETS[preset_name]
+    unknown = sorted({*p["encoders"], *p["ablations"]} - set(variant_names()))
+    if unknown:
+        raise SystemExit(f"preset {preset_name}: unknown variant(s) {unknown}; configs/variants/ has "
+                         f"{', '.join(variant_names())}")
+    device = [f"--policy.device={p['device']}"]
+    stages: list[Stage] = []
+    data = {}
+    for env, d in p["datasets"].items():
+        if env not in ENV_SPECS:
+            raise SystemExit(f"preset {preset_name}: unknown env {env!r}")
+        root = out / "data" / env
+        data[env] = root
+        stages.append(Stage(f"data/{env}", "data", env, [
+            str(BIN / "lerobot-psg-record"), f"--env={env}", f"--num_episodes={d['episodes']}", *d["record"],
+            *p["record"], "--overwrite", f"--root={root}"], root))
+
+    def dataset_flags(env: str) -> list[str]:
+        return [f"--dataset.repo_id=local/{env}", f"--dataset.root={data[env]}"]
+
+    def pretrain(env: str, variant: str, seed: int) -> Stage:
+        output = out / "pretrain" / env / f"{variant}_s{seed}"
+        steps = p["steps"]
+        cmd = [str(BIN / "lerobot-train"), "--policy.type=psg_world_model", f"--policy.variant={variant}",
+               *dataset_flags(env), f"--dataset.eval_split={p['eval_split']}", *p["pretrain"],
+               f"--policy.scheduler_decay_steps={steps}", f"--steps={steps}", f"--seed={seed}", *device,
+               "--wandb.enable=false", f"--output_dir={output}"]
+        return Stage(f"pretrain/{env}/{variant}_s{seed}", "pretrain", env, cmd, output, seed, variant, steps,
+                     needs=[f"data/{env}"])
+
+    def evaluation(kind: str, env: str, runs: list[Stage], tag: str, floors: list[str] = ()) -> Stage:
+        output = out / "eval" / env / f"{kind}_{tag}"
+        specs = [f"{r.variant}={r.output}" for r in runs] + list(floors)
+        seed = runs[0].seed
+        extra: list[str] = []
+        if kind == "probe":
+            extra = [*p["probe"], f"--seed={seed}"]  # the random-init floor is drawn per seed too
+            if p["probe_fit_episodes"]:
+                n = recorded_episodes(data[env], p["datasets"][env]["episodes"])
+                held = math.ceil(n * p["eval_split"])  # LeRobot's eval_split: the last ceil(n * split) episodes
+                extra.append(episodes_arg(range(max(0, n - held - p["probe_fit_episodes"]), n)))
+        elif kind == "rollout":
+            extra = [*p["rollout"], f"--seed={seed}"]
+        elif kind == "plan":
+            extra = [*p["plan"], f"--seeds={','.join(map(str, p['plan_seeds']))}"]
+            if len(plan_cli_planners()) > 1:  # a CLI from before CEM has no --planners flag (GC-IDM only)
+                extra.append(f"--planners={','.join(planners)}")
+            if "cem" in planners:
+                extra += p["cem"]
+        cmd = [str(BIN / f"lerobot-psg-{kind}"), f"--encoders={','.join(specs)}", *dataset_flags(env), *extra,
+               f"--output_dir={output}"]
+        return Stage(f"{kind}/{env}/{tag}", kind, env, cmd, output, seed,
+                     needs=[r.id for r in runs], checkpoints=[r.output for r in runs])
+
+    main_runs: dict[tuple[str, int], list[Stage]] = {}
+    for seed in p["seeds"]:
+        for env in p["datasets"]:
+            runs = [pretrain(env, v, seed) for v in p["encoders"]]
+            main_runs[env, seed] = runs
+            stages += runs
+        for env in p["datasets"]:
+            runs = main_runs[env, seed]
+            stages.append(evaluation("probe", env, runs, f"s{seed}", p["floors"]))
+            stages.append(evaluation("rollout", env, runs, f"s{seed}"))
+            if env == p["plan_dataset"]:
+                stages.append(evaluation("plan", env, runs, f"s{seed}"))
+    if p["ablations"]:
+        env, seed = p["ablation_dataset"], p["seeds"][0]
+        runs = [pretrain(env, v, seed) for v in p["ablations"]]
+        stages += runs
+        reference = main_runs[env, seed][:2]  # psg and lewm of the same seed, the ends the ablations lie between
+        for kind in p["ablation_evals"]:
+            stages.append(evaluation(kind, env, reference + runs, "ablations"))
+    return stages
+
+
+# --- running -----------------------------------------------------------------------------------------------------
+def machine() -> dict:
+    info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(), "python": platform.python_version(),
+            "load_average_1min": round(os.getloadavg()[0], 2)}
+    for pkg in ("torch", "lerobot"):
+        try:
+            info[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    try:
+        gpus = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True,
+                              text=True, timeout=30).stdout.strip()
+        if gpus:
+            info["gpus"] = gpus.splitlines()
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    return info
+
+
+class StageLog:
+    """<out>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed)."""
+
+    def __init__(self, out: Path, invocation: dict):
+        self.path = out / "stage_log.jsonl"
+        self.invocation = invocation["id"]
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "invocations.jsonl", "a") as f:
+            f.write(json.dumps(invocation) + "\n")
+
+    def write(self, stage: Stage, status: str, seconds: float | None = None, note: str = "") -> None:
+        entry = {"invocation": self.invocation, "stage": stage.id, "status": status,
+                 "at": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        if seconds is not None:
+            entry["seconds"] = round(seconds, 1)
+        if note:
+            entry["note"] = note
+        with open(self.path, "a") as f:
+            f.write(json.dumps(entry) + "\n")
+
+
+def read_stage_log(out: Path) -> list[dict]:
+    path = out / "stage_log.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+
+
+def run_stage(stage: Stage, logs: Path, timings: dict, log: StageLog) -> None:
+    t0 = time.time()
+    resumed = stage.kind == "pretrain" and checkpoint_step(stage.output) is not None
+    try:
+        if stage.kind == "pretrain":
+            (stage.output / "loss_terms.json").unlink(missing_ok=True)  # read again from the logs once it is done
+            assert stage.cmd[-1].startswith("--output_dir=")
+            train_stage(stage.cmd[:-1], stage.output, stage.steps, logs / stage.log_name, timings, stage.id)
+        else:
+            run(stage.cmd, logs / stage.log_name, timings, stage.id)
+    except SystemExit:
+        log.write(stage, "failed", time.time() - t0, f"see {logs / stage.log_name}")
+        raise
+    if stage.kind in EVAL_JSON:
+        (stage.output / "stage_command.json").write_text(json.dumps({"cmd": stage.cmd}, indent=1))
+    log.write(stage, "resumed" if resumed else "ran", time.time() - t0)
+
+
+def parse_train_log(text: str) -> list[dict]:
+    """The windows lerobot-train logged (its `step:... loss:... dynamic_weighted:...` lines), oldest first."""
+    windows = []
+    for line in re.split(r"[\r\n]", text):
+        if " smpl:" not in line or "loss:" not in line:
+            continue
+        values = {}
+        for key, value in re.findall(r"(\w+):(-?[\d.]+(?:e[-+]?\d+)?)\b", line[line.index("step:"):]):
+            try:
+                values[key] = float(value)
+            except ValueError:
+                pass
+        windows.append(values)
+    return windows
+
+
+def loss_terms(stage: Stage, logs: Path) -> dict | None:
+    """Each term's weighted share of the total loss, from the run's logs (the pretraining logs every term and its
+    weighted contribution; the share is computed here: dynamic_weighted / loss, likewise for the others)."""
+    path = stage.output / "loss_terms.json"
+    cached = read_json(path)
+    if cached is not None:
+        return cached
+    log = logs / stage.log_name
+    texts = [p.read_text(errors="replace") for p in (log, log.with_suffix(".resumed.log")) if p.is_file()]
+    windows = [w for text in texts for w in parse_train_log(text) if w.get("loss")]
+    if not windows:
+        return None
+    shares = {}
+    for term in ("fwd", "sigreg_weighted", "static_weighted", "dynamic_weighted", "idm_weighted"):
+        values = [w[term] / w["loss"] for w in windows if term in w]
+        if values:
+            name = term.removesuffix("_weighted")
+            shares[name] = {"final": values[-1], "mean": float(np.mean(values))}
+    result = {"windows": len(windows), "final_loss": windows[-1]["loss"], "share": shares, "last_window": windows[-1]}
+    path.write_text(json.dumps(result, indent=2))
+    return result
+
+
+def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
+    """Run `stages` in order; a stage whose inputs (from `every_stage`) are not there yet waits for a later run."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1" if PRESETS[a.preset]["device"] == "cpu" else "8")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("WANDB_MODE", "disabled")
+    logs = a.out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    invocation = {"id": f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}", "preset": a.preset,
+                  "argv": sys.argv, "commit": git_commit(), "machine": machine(),
+                  "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+    log = StageLog(a.out, invocation)
+    timings = read_json(logs / "timings.json") or {}
+    by_id = {s.id: s for s in every_stage}
+    t_start = time.time()
+    for stage in stages:
+        if stage.done():
+            print(f"[study] {stage.id}: done, skipped", flush=True)
+            log.write(stage, "skipped")
+        else:
+            waiting = [n for n in stage.needs if not by_id[n].done()]
+            if waiting:
+                print(f"[study] {stage.id}: waiting for {', '.join(waiting)}", flush=True)
+                log.write(stage, "waiting", note=", ".join(waiting))
+                continue
+            run_stage(stage, logs, timings, log)
+        if stage.kind == "pretrain":
+            loss_terms(stage, logs)
+    print(f"[study] this invocation: {time.time() - t_start:.0f} s; report with: python benchmarks/study.py "
+          f"--preset {a.preset} --out {a.out} --report", flush=True)
+
+
+def select(stages: list[Stage], kinds: str | None, datasets: str | None, preset: dict) -> list[Stage]:
+    chosen = stages
+    if kinds:
+        wanted = kinds.split(",")
+        bad = sorted(set(wanted) - set(KINDS))
+        if bad:
+            raise SystemExit(f"--stages: unknown stage kind(s) {bad}; choose from {', '.join(KINDS)}")
+        chosen = [s for s in chosen if s.kind in wanted]
+    if datasets:
+        wanted = datasets.split(",")
+        bad = sorted(set(wanted) - set(preset["datasets"]))
+        if bad:
+            raise SystemExit(f"--datasets: {bad} not in this preset; choose from {', '.join(preset['datasets'])}")
+        chosen = [s for s in chosen if s.dataset in wanted]
+    return chosen
+
+
+def dry_run(a, stages: list[Stage]) -> None:
+    p = PRESETS[a.preset]
+    print(f"# study preset {a.preset}: {p['description']}\n# out: {a.out}\n# precision: {p['precision']}")
+    for stage in stages:
+        state = "done" if stage.done() else "to run"
+        print(f"\n## [{stage.kind}] {stage.id} ({state})\n{stage.shell()}")
+    counts = {k: sum(s.kind == k for s in stages) for k in KINDS}
+    est = sum(p["estimate_s"][s.kind] for s in stages)
+    left = sum(p["estimate_s"][s.kind] for s in stages if not s.done())
+    print(f"\n# {len(stages)} stages: " + ", ".join(f"{n} {k}" for k, n in counts.items() if n)
+          + f"; estimated {est / 3600:.1f} h in all, {left / 3600:.1f} h left (per-stage estimates: "
+          + ", ".join(f"{k} {v / 60:.0f} min" for k, v in p["estimate_s"].items()) + ")")
+
+
+# --- report ------------------------------------------------------------------------------------------------------
+def mean_std(values: list[float]) -> tuple[float, float, int]:
+    v = [x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    if not v:
+        return float("nan"), float("nan"), 0
+    return float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, len(v)
+
+
+def fmt(ms: tuple[float, float, int], digits: int = 2, scale: float = 1.0) -> str:
+    m, s, n = ms
+    if n == 0:
+        return "-"
+    return f"{scale * m:.{digits}f}" + (f"±{scale * s:.{digits}f}" if n > 1 else "")
+
+
+def compare(name: str, psg: tuple, lewm: tuple, higher_is_better: bool, verdicts: dict) -> None:
+    """psg against lewm on one metric: a tie when the means lie within the pooled std of the two over seeds. With
+    fewer than two seeds a side there is no spread to judge a difference by, so no verdict is drawn."""
+    (mp, sp, np_), (ml, sl, nl) = psg, lewm
+    if not np_ or not nl:
+        return
+    if min(np_, nl) < 2:
+        verdicts.setdefault(NO_VERDICT, []).append(name)
+        return
+    pooled = math.sqrt((sp ** 2 + sl ** 2) / 2)
+    diff = (mp - ml) if higher_is_better else (ml - mp)
+    verdict = "ties" if abs(mp - ml) <= pooled else ("wins" if diff > 0 else "loses")
+    verdicts.setdefault(verdict, []).append(f"{name} ({mp:.3g} vs {ml:.3g})")
+
+
+def probe_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
+    runs = [(s, read_json(s.output / "probes.json")) for s in stages if s.kind == "probe" and s.dataset == env
+            and not s.id.endswith("/ablations")]
+    runs = [(s, r) for s, r in runs if r]
+    if not runs:
+        return ["Probes: not measured yet."]
+    labels = list(p["encoders"]) + list(p["floors"])
+    cells: dict = {}  # (kind, target, label, probe) -> values over seeds
+    targets = []
+    for _, payload in runs:
+        for kind in ("single", "pair"):
+            for target, per in (payload["results"].get(kind) or {}).items():
+                if (kind, target) not in targets:
+                    targets.append((kind, target))
+                for label, res in per.items():
+                    for probe in ("linear", "mlp"):
+                        cells.setdefault((kind, target, label, probe), []).append(res[probe]["r"])
+    header = ["Encoder", *[t if k == "single" else f"{t} (pair)" for k, t in targets], "mean of single (linear)"]
+    rows = []
+    for label in labels:
+        row = [label]
+        for kind, target in targets:
+            row.append(f"{fmt(mean_std(cells.get((kind, target, label, 'linear'), [])))} / "
+                       f"{fmt(mean_std(cells.get((kind, target, label, 'mlp'), [])))}")
+        per_seed = [np.mean([per[label]["linear"]["r"] for per in payload["results"]["single"].values()
+                             if label in per]) for _, payload in runs if any(label in per for per in
+                                                                             payload["results"]["single"].values())]
+        row.append(fmt(mean_std(per_seed)))
+        rows.append(row)
+    for kind, target in targets:
+        for probe in ("linear", "mlp"):
+            compare(f"{target} {probe} r", mean_std(cells.get((kind, target, "psg", probe), [])),
+                    mean_std(cells.get((kind, target, "lewm", probe), [])), True, verdicts)
+    split = runs[0][1]["split"]
+    plot = img_dir / f"study_{p['name']}_probes_{env}.png"
+    probe_plot(cells, targets, labels, plot, DATASET_NAMES.get(env, env))
+    return [f"**Probes (Tables 1-2)**, Pearson r on the {len(split['test_episodes'])} held-out episodes "
+            f"(linear / MLP, mean ± std over {len(runs)} seed(s); camera `{runs[0][1]['camera']}`, pair stride "
+            f"{runs[0][1]['pair_stride']}; {split['leak_check']}):", "", md_table(header, rows), "",
+            f"![probes, {env}]({rel(plot)})"]
+
+
+def probe_plot(cells, targets, labels, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(targets)), 3.4))
+    width = 0.8 / len(labels)
+    for k, label in enumerate(labels):
+        stats = [mean_std(cells.get((kind, t, label, "linear"), [])) for kind, t in targets]
+        ax.bar(np.arange(len(targets)) + k * width, [np.nan_to_num(m) for m, _, _ in stats], width,
+               yerr=[s for _, s, _ in stats], label=label, capsize=2)
+    ax.set_xticks(np.arange(len(targets)) + 0.4 - width / 2, [t for _, t in targets], rotation=30, ha="right")
+    ax.set_ylabel("linear probe r (held-out)")
+    ax.set_ylim(min(0.0, ax.get_ylim()[0]), 1.0)
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def rollout_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
+    runs = [read_json(s.output / "rollout.json") for s in stages if s.kind == "rollout" and s.dataset == env
+            and not s.id.endswith("/ablations")]
+    runs = [r for r in runs if r]
+    if not runs:
+        return ["Rollout: not measured yet."]
+    horizons = list(runs[0]["results"][next(iter(runs[0]["results"]))]["mse"])
+    rel_err = {}  # (label, h) -> MSE / latent variance over seeds
+    curves = {}
+    for r in runs:
+        for label, res in r["results"].items():
+            for h in horizons:
+                rel_err.setdefault((label, h), []).append(res["mse"][h] / res["latent_variance"])
+            curves.setdefault(label, []).append(np.asarray(res["mse_per_horizon"]) / res["latent_variance"])
+    rows = [[label, *[fmt(mean_std(rel_err[(label, h)]), 3) for h in horizons]] for label in p["encoders"]
+            if (label, horizons[0]) in rel_err]
+    for h in horizons:
+        compare(f"rollout error h={h}", mean_std(rel_err.get(("psg", h), [])),
+                mean_std(rel_err.get(("lewm", h), [])), False, verdicts)
+    plot = img_dir / f"study_{p['name']}_rollout_{env}.png"
+    from lerobot_psg.evaluation.report import line_plot
+
+    series = {label: (list(range(1, len(c[0]) + 1)), np.mean(c, 0).tolist(),
+                      np.std(c, 0, ddof=1).tolist() if len(c) > 1 else None) for label, c in curves.items()}
+    plot.parent.mkdir(parents=True, exist_ok=True)
+    line_plot(series, "horizon (model steps)", "latent MSE / latent variance", plot,
+              f"Open-loop rollout, {DATASET_NAMES.get(env, env)}")
+    return [f"**Open-loop rollout error** (latent MSE divided by the encoder's latent variance, so encoders with "
+            f"different latent scales compare; horizons in model steps; mean ± std over {len(runs)} seed(s), "
+            f"{runs[0]['results'][next(iter(runs[0]['results']))]['num_segments']} segments of the held-out "
+            "episodes):", "", md_table(["Encoder", *[f"h={h}" for h in horizons]], rows), "",
+            f"![rollout, {env}]({rel(plot)})"]
+
+
+def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
+    env = p["plan_dataset"]
+    runs = [read_json(s.output / "plan.json") for s in stages if s.kind == "plan" and not s.id.endswith("/ablations")]
+    runs = [r for r in runs if r]
+    if not runs:
+        return ["Planning: not measured yet."]
+    cfg = runs[0]["config"]
+    epochs, fractions = cfg["epochs"].split(","), cfg["data_fractions"].split(",")
+    out = []
+    gcidm = [r["results"].get("encoders") or {} for r in runs]
+    if any(gcidm):
+        for frac in fractions:
+            rows = []
+            for label in p["encoders"]:
+                if not any(label in g for g in gcidm):
+                    continue
+                row = [label]
+                for e in epochs:
+                    vals = [np.mean(g[label][str(float(frac))][e]["success"]) for g in gcidm
+                            if label in g and g[label][str(float(frac))][e]["success"]]
+                    row.append(fmt(mean_std(vals), 1, 100))
+                rows.append(row)
+            rnd = [r["results"]["random_policy"]["mean"] for r in runs if r["results"].get("random_policy")]
+            if rnd:
+                rows.append(["random policy", *[fmt(mean_std(rnd), 1, 100)] * len(epochs)])
+            for e in epochs:
+                stat = {lab: mean_std([np.mean(g[lab][str(float(frac))][e]["success"]) for g in gcidm if lab in g
+                                       and g[lab][str(float(frac))][e]["success"]]) for lab in ("psg", "lewm")}
+                compare(f"GC-IDM success, {100 * float(frac):g}% data, {e} epochs", stat["psg"], stat["lewm"], True,
+                        verdicts)
+            out += [f"**GC-IDM success rate (%) on {DATASET_NAMES.get(env, env)}, {100 * float(frac):g}% of the "
+                    f"training episodes** (Table 3; mean ± std over {len(runs)} world-model seed(s), "
+                    f"{len(runs[0]['goal_instances'])} goal instances, max {cfg['max_steps']} env steps):", "",
+                    md_table(["Planner epochs", *epochs], rows), ""]
+        full = str(max(float(f) for f in fractions))
+        series = {}
+        for label in p["encoders"]:
+            vals = [[np.mean(g[label][full][e]["success"]) for e in epochs] for g in gcidm
+                    if label in g and all(g[label][full][e]["success"] for e in epochs)]
+            if vals:
+                series[label] = ([int(e) for e in epochs], np.mean(vals, 0).tolist(),
+                                 np.std(vals, 0, ddof=1).tolist() if len(vals) > 1 else None)
+        if series:
+            from lerobot_psg.evaluation.report import line_plot
+
+            plot = img_dir / f"study_{p['name']}_plan_{env}.png"
+            plot.parent.mkdir(parents=True, exist_ok=True)
+            line_plot(series, "planner epochs", "success rate", plot, f"GC-IDM, {100 * float(full):g}% of the demos")
+            out += [f"![GC-IDM planning]({rel(plot)})", ""]
+    cem = [r["results"].get("cem") or {} for r in runs]
+    if any(cem):
+        rows = []
+        for label in p["encoders"]:
+            cells = [c[label] for c in cem if label in c and "success" in c[label]]
+            if not cells:
+                continue
+            succ = mean_std([np.mean(c["success"]) for c in cells])
+            ms = mean_std([np.mean(c["ms_per_step"]) for c in cells])
+            rows.append([label, fmt(succ, 1, 100), fmt(ms, 0)])
+        stat = {lab: mean_std([np.mean(c[lab]["success"]) for c in cem if lab in c and "success" in c[lab]])
+                for lab in ("psg", "lewm")}
+        compare("CEM success", stat["psg"], stat["lewm"], True, verdicts)
+        settings = runs[0]["config"].get("cem", {})
+        out += [f"**CEM over each world model's predictor** (LeWM's planner; settings {settings}; mean ± std over "
+                f"world-model seeds):", "", md_table(["Encoder", "success (%)", "planning ms per env step"], rows), ""]
+    return out
+
+
+def ablation_section(p, stages, rel) -> list[str]:
+    env = p["ablation_dataset"]
+    probe = next((read_json(s.output / "probes.json") for s in stages if s.id == f"probe/{env}/ablations"), None)
+    rollout = next((read_json(s.output / "rollout.json") for s in stages if s.id == f"rollout/{env}/ablations"), None)
+    plan = next((read_json(s.output / "plan.json") for s in stages if s.id == f"plan/{env}/ablations"), None)
+    gcidm = (plan or {}).get("results", {}).get("encoders") or {}
+    if gcidm:  # the cell of the most planner epochs on all the training episodes
+        full = str(max(float(f) for f in plan["config"]["data_fractions"].split(",")))
+        most = str(max(int(e) for e in plan["config"]["epochs"].split(",")))
+    if not probe and not rollout:
+        return ["Ablations: not measured yet."]
+    labels = ["psg", "lewm", *p["ablations"]]
+    horizons = list(next(iter(rollout["results"].values()))["mse"]) if rollout else []
+    rows = []
+    for label in labels:
+        row = [label]
+        if probe:
+            for probe_kind in ("linear", "mlp"):
+                vals = [per[label][probe_kind]["r"] for per in probe["results"]["single"].values() if label in per]
+                row.append(f"{np.mean(vals):.2f}" if vals else "-")
+        if rollout and label in rollout["results"]:
+            res = rollout["results"][label]
+            row += [f"{res['mse'][h] / res['latent_variance']:.3f}" for h in horizons]
+        elif rollout:
+            row += ["-"] * len(horizons)
+        if gcidm:
+            cell = gcidm.get(label, {}).get(full, {}).get(most, {})
+            row.append(f"{100 * np.mean(cell['success']):.1f}" if cell.get("success") else "-")
+        rows.append(row)
+    header = ["Variant", *(["mean single-target r, linear", "mean single-target r, MLP"] if probe else []),
+              *[f"rollout h={h}" for h in horizons],
+              *([f"GC-IDM success (%), {most} epochs, {100 * float(full):g}% data"] if gcidm else [])]
+    descriptions = []
+    for v in p["ablations"]:
+        d = read_json(REPO / "configs" / "variants" / f"{v}.json") or {}
+        descriptions.append(f"`{v}`: {d.get('description', '')}")
+    return [f"**Ablations (Table 5)**, {DATASET_NAMES.get(env, env)}, seed {p['seeds'][0]} (psg and lewm of the "
+            "same seed for reference; rollout error as above, MSE / latent variance):", "", md_table(header, rows), "",
+            *[f"- {d}" for d in descriptions]]
+
+
+def share_section(p, stages, logs) -> list[str]:
+    rows = []
+    for s in stages:
+        if s.kind != "pretrain" or not s.done():
+            continue
+        terms = loss_terms(s, logs)
+        share = (terms or {}).get("share", {}).get("dynamic")
+        if share is None:
+            continue
+        rows.append((s.dataset, s.variant, share))
+    if not rows:
+        return ["Transition term's share: no finished run with a transition term yet."]
+    table = []
+    for env, variant in dict.fromkeys((e, v) for e, v, _ in rows):
+        shares = [sh for e, v, sh in rows if (e, v) == (env, variant)]
+        table.append([env, variant, str(len(shares)), fmt(mean_std([x["final"] for x in shares]), 3),
+                      fmt(mean_std([x["mean"] for x in shares]), 3)])
+    return ["**The transition term's weighted share of the loss** (0.1 * L_dynamic / total loss, from the "
+            "pretraining's logged terms; `final`: its last logging window, `mean`: over all windows; mean ± std over "
+            "seeds):", "", md_table(["Dataset", "variant", "runs", "final", "mean over the run"], table)]
+
+
+def md_table(header: list[str], rows: list[list[str]]) -> str:
+    from lerobot_psg.evaluation.report import markdown_table
+
+    return markdown_table(header, rows)
+
+
+def report(a, stages: list[Stage]) -> Path:
+    p = {**PRESETS[a.preset], "name": a.preset}
+    invocations = [json.loads(line) for line in (a.out / "invocations.jsonl").read_text().splitlines()] \
+        if (a.out / "invocations.jsonl").is_file() else []
+    if not invocations:
+        raise SystemExit(f"no study under {a.out} (no invocations.jsonl): run `python benchmarks/study.py --preset "
+                         f"{a.preset} --out {a.out}` first")
+    results_md = a.results_md or (RESULTS_MD if a.preset in REPORT_IN_DOCS else a.out / "results.md")
+    img_dir = a.img_dir or (results_md.parent / "img" if a.preset in REPORT_IN_DOCS else a.out / "img")
+
+    def rel(path: Path) -> str:
+        return os.path.relpath(path, results_md.parent)
+
+    finished = [s for s in stages if s.done()]
+    log = read_stage_log(a.out)
+    seconds = {}
+    for entry in log:
+        if entry["status"] in ("ran", "resumed"):
+            seconds[entry["stage"]] = seconds.get(entry["stage"], 0.0) + entry.get("seconds", 0.0)
+    commits = sorted({i["commit"] for i in invocations})
+    machines = {json.dumps({k: v for k, v in i["machine"].items() if k != "load_average_1min"}, sort_keys=True)
+                for i in invocations}
+    loads = [i["machine"].get("load_average_1min") for i in invocations]
+    datasets = ", ".join(f"{DATASET_NAMES.get(env, env)} ({recorded_episodes(a.out / 'data' / env, d['episodes'])} "
+                         "episodes)" for env, d in p["datasets"].items())
+    body = [f"Generated by `python benchmarks/study.py --preset {a.preset} --report` on {time.strftime('%Y-%m-%d')} "
+            f"(commit {git_commit()}) from the study's own outputs under `{a.out}`. Preset `{a.preset}`: "
+            f"{p['description']}. {len(finished)} of {len(stages)} stages finished, over {len(invocations)} "
+            f"invocation(s) at commit(s) {', '.join(commits)}; stage wall time so far "
+            f"{sum(seconds.values()) / 3600:.1f} h (1-minute load average at the invocations' start: {loads}).", "",
+            "Machine: " + "; ".join(f"`{m}`" for m in sorted(machines)) + ".", "",
+            f"Data: {datasets}; {100 * p['eval_split']:g}% of the "
+            "episodes held out of pretraining (LeRobot's `--dataset.eval_split`: the last ones), and every evaluation "
+            "tests on exactly those (each command reads the checkpoints' `train_config.json`). Pretraining: "
+            f"{p['steps']} steps, `{' '.join(p['pretrain'])}`, precision {p['precision']}; seeds {p['seeds']}.", ""]
+    verdicts_by_env: dict[str, dict] = {}
+    for env in p["datasets"]:
+        verdicts = verdicts_by_env.setdefault(env, {})
+        body += [f"### {DATASET_NAMES.get(env, env)}", "", *probe_section(p, env, stages, img_dir, rel, verdicts), "",
+                 *rollout_section(p, env, stages, img_dir, rel, verdicts), ""]
+        if env == p["plan_dataset"]:
+            body += plan_section(p, stages, img_dir, rel, verdicts)
+    body += ["### Ablations and the transition term", "", *ablation_section(p, stages, rel), "",
+             *share_section(p, stages, a.out / "logs"), "", "### Where psg wins, ties or loses against lewm", "",
+             "Per metric, psg's mean against lewm's (higher r and success, lower rollout error, are better); a tie "
+             "is a difference within the pooled std of the two over seeds (std with n - 1; a metric with fewer "
+             "than two seeds a side gets no verdict).", ""]
+    for env, verdicts in verdicts_by_env.items():
+        if not verdicts:
+            body.append(f"- {DATASET_NAMES.get(env, env)}: nothing to compare yet.")
+            continue
+        parts = [f"psg {v} on {len(verdicts[v])}: {'; '.join(verdicts[v])}" for v in ("wins", "ties", "loses")
+                 if verdicts.get(v)]
+        if verdicts.get(NO_VERDICT):
+            parts.append(f"{len(verdicts[NO_VERDICT])} metric(s) measured with one seed only: no verdict")
+        body.append(f"- {DATASET_NAMES.get(env, env)}: " + ". ".join(parts) + ".")
+    body += ["", "### Commands", "", "```bash", f"python benchmarks/study.py --preset {a.preset} --out {a.out}",
+             f"python benchmarks/study.py --preset {a.preset} --out {a.out} --report", "```", "",
+             f"<details><summary>The {len(stages)} stage commands (exact, in order; "
+             f"each one's log is under `{a.out / 'logs'}`)</summary>", "", "```bash",
+             *[f"# {s.id}" + (f" ({seconds[s.id] / 60:.1f} min)" if s.id in seconds else "") + f"\n{s.shell()}"
+               for s in stages], "```", "", "</details>"]
+    write_section(f"study_{a.preset}", f"Reproduction study (issue 10), {a.preset} preset", "\n".join(body),
+                  results_md)
+    print(f"[study] wrote the study_{a.preset} section of {results_md} and its plots under {img_dir}")
+    return results_md
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    ap.add_argument("--smoke", action="store_true", help="the same as --preset smoke")
+    ap.add_argument("--out", type=Path, default=None, help="default: outputs/study_<preset>")
+    ap.add_argument("--dry_run", action="store_true", help="print the stages and their commands, run nothing")
+    ap.add_argument("--report", action="store_true", help="only write the results section from finished stages")
+    ap.add_argument("--stages", default=None, help=f"run only these stage kinds (comma-separated: {', '.join(KINDS)})")
+    ap.add_argument("--datasets", default=None, help="run only these datasets (comma-separated)")
+    ap.add_argument("--planners", default=None,
+                    help="lerobot-psg-plan planners (gcidm,cem); default: every one the installed CLI offers")
+    ap.add_argument("--results_md", type=Path, default=None,
+                    help="where --report writes (default: docs/results.md for cpu/gpu, <out>/results.md for smoke)")
+    ap.add_argument("--img_dir", type=Path, default=None, help="where --report puts its plots")
+    a = ap.parse_args(argv)
+    if a.smoke:
+        a.preset = "smoke"
+    a.out = (a.out or REPO / "outputs" / f"study_{a.preset}").resolve()
+    stages = build_stages(a.preset, a.out, resolve_planners(a.planners))
+    if a.report:
+        report(a, stages)
+        return
+    chosen = select(stages, a.stages, a.datasets, PRESETS[a.preset])
+    if a.dry_run:
+        dry_run(a, chosen)
+        return
+    run_study(a, chosen, stages)
+    if chosen == stages:
+        report(a, stages)
+
+
+if __name__ == "__main__":
+    main()

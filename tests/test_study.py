@@ -1,0 +1,162 @@
+"""benchmarks/study.py: the dry run lists every stage, a finished stage is skipped on a rerun (read from the driver's
+own stage log), and --report writes its marked section. The fast tests run one real stage (the smoke preset's
+OGBench recording) through the driver; the whole smoke pipeline end to end is the slow test (several minutes)."""
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "benchmarks"))
+import study  # noqa: E402
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "WANDB_MODE": "disabled"}
+
+
+def driver(*args, check=True):
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "study.py"), *map(str, args)], env=ENV,
+                          capture_output=True, text=True, timeout=1800)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"study.py {args} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n"
+                             f"{proc.stderr[-3000:]}")
+    return proc
+
+
+def statuses(out: Path) -> list[dict]:
+    """The stage log's entries of the driver's last invocation."""
+    log = study.read_stage_log(out)
+    return [e for e in log if e["invocation"] == log[-1]["invocation"]]
+
+
+@pytest.mark.parametrize("preset", ["cpu", "gpu", "smoke"])
+def test_every_stage_is_built_in_order(preset, tmp_path):
+    p = study.PRESETS[preset]
+    stages = study.build_stages(preset, tmp_path, ["gcidm"])
+    kinds = [s.kind for s in stages]
+    n_main = len(p["seeds"]) * len(p["datasets"])
+    assert kinds.count("data") == len(p["datasets"])
+    assert kinds.count("pretrain") == n_main * len(p["encoders"]) + len(p["ablations"])
+    assert kinds.count("probe") == n_main + 1 and kinds.count("rollout") == n_main + 1
+    assert kinds.count("plan") == len(p["seeds"]) + ("plan" in p["ablation_evals"])
+    ids = [s.id for s in stages]
+    assert len(set(ids)) == len(ids)
+    for i, s in enumerate(stages):  # every stage comes after the stages it reads
+        assert all(ids.index(n) < i for n in s.needs), s.id
+    for s in stages:
+        if s.kind == "pretrain":
+            assert f"--dataset.eval_split={p['eval_split']}" in s.cmd and f"--steps={p['steps']}" in s.cmd
+    plan = next(s for s in stages if s.kind == "plan")
+    assert "--env=ogbench_cube" in plan.cmd and any(c.startswith("--encoders=") and "lewm=" in c for c in plan.cmd)
+
+
+def test_cpu_preset_is_the_documented_recipe():
+    p = study.PRESETS["cpu"]
+    for f in ("--policy.model_size=cpu", "--policy.frameskip=5", "--policy.optimizer_lr=5e-4",
+              "--policy.scheduler_warmup_steps=100", "--policy.sigreg_num_proj=256", "--batch_size=16"):
+        assert f in p["pretrain"]
+    assert {d: v["episodes"] for d, v in p["datasets"].items()} == {"aloha_transfer_cube": 300, "ogbench_cube": 300}
+    assert "--randomize" in p["datasets"]["aloha_transfer_cube"]["record"]
+    gpu = study.PRESETS["gpu"]
+    assert "--policy.model_size=lewm" in gpu["pretrain"] and "--batch_size=128" in gpu["pretrain"]
+
+
+def test_dry_run_lists_every_stage_and_runs_nothing(tmp_path, capsys):
+    out = tmp_path / "cpu"
+    proc = driver("--preset", "cpu", "--out", out, "--dry_run")  # the CLI itself once; the other preset in-process
+    study.main(["--preset", "gpu", "--out", str(tmp_path / "gpu"), "--dry_run"])
+    for preset, text in (("cpu", proc.stdout), ("gpu", capsys.readouterr().out)):
+        stages = study.build_stages(preset, (tmp_path / preset).resolve(), list(study.plan_cli_planners()))
+        for s in stages:
+            assert f"] {s.id} (to run)" in text and s.shell() in text
+        assert f"# {len(stages)} stages" in text
+        assert not (tmp_path / preset).exists()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--stages", "pretrian", "--dry_run"], "choose from data, pretrain"),
+    (["--datasets", "fetch", "--dry_run"], "choose from aloha_transfer_cube, ogbench_cube"),
+    (["--planners", "mpc", "--dry_run"], "this lerobot-psg-plan offers gcidm"),
+    (["--report"], "run `python benchmarks/study.py --preset smoke"),
+])
+def test_bad_input_is_refused_with_the_choices(tmp_path, args, needle):
+    with pytest.raises(SystemExit, match=re.escape(needle)):
+        study.main(["--preset", "smoke", "--out", str(tmp_path / "none"), *args])
+    assert not (tmp_path / "none").exists()
+
+
+def test_parse_train_log_reads_the_weighted_terms():
+    line = ("Training:  50%|#####     | 2/4\rINFO 2026-12-15 02:39:40 ot_train.py:641 step:1K smpl:8 ep:0 epch:0.09 "
+            "loss:0.500 grdn:4.082 lr:3.4e-05 updt_s:0.041 fwd:0.262 sigreg_weighted:0.123 static_weighted:0.082 "
+            "dynamic_weighted:0.050\n")
+    (w,) = study.parse_train_log(line)
+    assert w["loss"] == 0.5 and w["dynamic_weighted"] == 0.05 and w["lr"] == 3.4e-05
+
+
+def test_a_finished_stage_is_skipped_and_the_report_writes_its_section(tmp_path):
+    out = tmp_path / "study"
+    driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
+    assert [(e["stage"], e["status"]) for e in statuses(out)] == [("data/ogbench_cube", "ran")]
+    assert (out / "data" / "ogbench_cube" / "meta" / "info.json").is_file()
+    driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
+    assert [(e["stage"], e["status"]) for e in statuses(out)] == [("data/ogbench_cube", "skipped")]
+    # A stage whose inputs are missing waits (it is not run, and not an error).
+    study.main(["--preset", "smoke", "--out", str(out), "--stages", "probe", "--datasets", "aloha_transfer_cube"])
+    assert [e["status"] for e in statuses(out)] == ["waiting"]
+
+    results = tmp_path / "results.md"
+    results.write_text("# Results\n\nkept text\n")
+    for _ in range(2):  # the second report replaces the section, it does not append another
+        study.main(["--preset", "smoke", "--out", str(out), "--report", "--results_md", str(results),
+                    "--img_dir", str(tmp_path / "img")])
+    text = results.read_text()
+    assert text.startswith("# Results\n\nkept text\n")
+    assert text.count("<!-- study_smoke:begin -->") == 1 and text.count("<!-- study_smoke:end -->") == 1
+    assert "not measured yet" in text and "lerobot-psg-record" in text
+
+
+def test_psg_against_lewm_wins_ties_and_loses_by_the_pooled_std():
+    verdicts = {}
+    study.compare("r", study.mean_std([0.9, 0.92, 0.91]), study.mean_std([0.7, 0.72, 0.71]), True, verdicts)
+    study.compare("close r", study.mean_std([0.90, 0.95]), study.mean_std([0.91, 0.93]), True, verdicts)
+    study.compare("error", study.mean_std([0.5, 0.52]), study.mean_std([0.3, 0.31]), False, verdicts)
+    study.compare("one seed", study.mean_std([0.9]), study.mean_std([0.1]), True, verdicts)
+    assert [v.split(" (")[0] for v in verdicts["wins"]] == ["r"]
+    assert [v.split(" (")[0] for v in verdicts["ties"]] == ["close r"]
+    assert [v.split(" (")[0] for v in verdicts["loses"]] == ["error"]
+    assert verdicts[study.NO_VERDICT] == ["one seed"]
+
+
+@pytest.mark.slow
+def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
+    out = tmp_path / "study"
+    driver("--smoke", "--out", out)
+    every = [s.id for s in study.build_stages("smoke", out.resolve(), list(study.plan_cli_planners()))]
+    first = statuses(out)
+    assert [e["stage"] for e in first] == every and {e["status"] for e in first} == {"ran"}
+    report = (out / "results.md").read_text()
+    assert "<!-- study_smoke:begin -->" in report and "Where psg wins, ties or loses" in report
+    shares = json.loads((out / "pretrain" / "ogbench_cube" / "psg_s0" / "loss_terms.json").read_text())
+    assert 0 < shares["share"]["dynamic"]["final"] < 1
+    driver("--smoke", "--out", out)
+    assert [(e["stage"], e["status"]) for e in statuses(out)] == [(s, "skipped") for s in every]
+
+    # A pretraining run stopped after its step-2 checkpoint resumes from it; the evaluations that read it are
+    # stale once it trains on, so they run again; everything else stays skipped.
+    ckpts = out / "pretrain" / "ogbench_cube" / "psg_s0" / "checkpoints"
+    shutil.rmtree(ckpts / "000004")
+    (ckpts / "last").unlink()
+    (ckpts / "last").symlink_to("000002")
+    driver("--smoke", "--out", out)
+    rerun = {e["stage"]: e["status"] for e in statuses(out)}
+    assert rerun.pop("pretrain/ogbench_cube/psg_s0") == "resumed"
+    reading_it = {"probe/ogbench_cube/s0", "rollout/ogbench_cube/s0", "plan/ogbench_cube/s0",
+                  "probe/ogbench_cube/ablations", "rollout/ogbench_cube/ablations"}
+    assert {s for s, status in rerun.items() if status == "ran"} == reading_it
+    assert {status for s, status in rerun.items() if s not in reading_it} == {"skipped"}
+    assert study.checkpoint_step(ckpts.parent) == 4
