@@ -447,3 +447,18 @@ def test_a_non_finite_state_never_becomes_an_action(bad):
     image[CAM][0, 0, 0, 0] = bad
     with pytest.raises(ValueError, match=f"{CAM} holds NaN"):
         policy.predict_action_chunk(image)
+
+
+def test_lerobot_windows_only_cameras_and_action_for_the_policy(synthetic_dataset):
+    """State is read at the current step: LeRobot does not query windows of it (lerobot_psg/dataset_windows.py)."""
+    from lerobot.datasets import factory
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+
+    meta = LeRobotDatasetMetadata("local/synthetic_arm", root=synthetic_dataset)
+    cfg = PSGJEPAConfig(frame_gap=2, chunk_size=4, n_action_steps=4)
+    windows = factory.resolve_delta_timestamps(cfg, meta)
+    assert set(windows) == {"observation.images.top", "action"}
+    assert len(windows["observation.images.top"]) == 2 and len(windows["action"]) == 4
+    assert factory.resolve_delta_timestamps(PSGJEPAConfig(preload_encoded=True, freeze_encoder=True), meta) is None

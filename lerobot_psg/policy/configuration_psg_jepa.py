@@ -12,8 +12,9 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
+from lerobot_psg import dataset_windows
 from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.presets import adamw_preset, cosine_warmup_preset, encoder_normalization_mapping
 # The encoder's geometry. With `encoder_path` it is read from the checkpoint (and saved in this policy's
@@ -118,6 +119,7 @@ class PSGJEPAConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        dataset_windows.install()  # windows for the cameras and the action only (see windowed_keys)
         if self.encoder_path is None:
             if self.model_size not in SIZE_PRESETS:
                 raise PSGConfigError(
@@ -187,6 +189,21 @@ class PSGJEPAConfig(PreTrainedConfig):
     @property
     def reward_delta_indices(self) -> None:
         return None
+
+    def windowed_keys(self, ds_meta) -> set[str] | None:
+        """What the policy reads as windows: (earlier, current) frames of its cameras (images, or their encoder
+        outputs in a lerobot-psg-encode dataset, which keep the camera keys) and the action chunk. State and env
+        state are read at the current step only, so LeRobot does not window them (lerobot_psg/dataset_windows.py)."""
+        from lerobot_psg.policy.encoded_dataset import ENCODED_PREFIX, camera_key
+
+        def camera_of(key: str) -> str | None:
+            if key.startswith(ENCODED_PREFIX):
+                return camera_key(key)
+            return key if key.startswith(OBS_IMAGES + ".") else None
+
+        used = set(self.camera_keys) if self.camera_keys is not None else None
+        cameras = {k for k in ds_meta.features if camera_of(k) and (used is None or camera_of(k) in used)}
+        return {*cameras, ACTION}
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return adamw_preset(self)
