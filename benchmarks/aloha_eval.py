@@ -10,11 +10,19 @@ from pathlib import Path
 BIN = Path(sys.executable).parent
 
 
+def checkpoint_cameras(checkpoint: Path) -> str:
+    """The cameras a saved policy reads (its config's observation.images.* inputs), as aloha_fast's --env.cameras."""
+    features = json.loads((Path(checkpoint) / "config.json").read_text())["input_features"]
+    return ",".join(k.removeprefix("observation.images.") for k in features if k.startswith("observation.images."))
+
+
 def lerobot_eval_aloha_fast(checkpoint: Path, out: Path, image_hw: tuple[int, int], n_episodes: int, seed: int,
-                            cameras: str = "top", batch_size: int = 1, device: str = "cpu",
+                            cameras: str | None = None, batch_size: int = 1, device: str = "cpu",
                             task: str = "AlohaTransferCube-v0", extra: list[str] = ()) -> dict:
-    """Run lerobot-eval (log beside `out`) and return success rate, mean max reward and per-episode max rewards."""
+    """Run lerobot-eval (log beside `out`) and return success rate, mean max reward and per-episode max rewards.
+    `cameras` None: the ones the checkpoint was trained on."""
     h, w = image_hw
+    cameras = cameras if cameras is not None else checkpoint_cameras(checkpoint) or "top"
     cmd = [BIN / "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=aloha_fast", f"--env.task={task}",
            f"--env.observation_height={h}", f"--env.observation_width={w}", f"--env.cameras={cameras}",
            # lerobot-eval films the first 10 episodes; at the observation size that costs little

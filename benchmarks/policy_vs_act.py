@@ -40,7 +40,7 @@ REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 REPO_ID = "local/aloha_transfer_cube"
 PRESET = REPO / "configs" / "policy" / "aloha_transfer_cube_cpu.json"
-METHODS = ("act", "psg", "lewm", "random")
+METHODS = ("psg", "act", "lewm", "random")  # psg first: its pipeline time is ACT's budget
 SECTION = "policy_vs_act"  # its markers in docs/results.md
 
 
@@ -129,6 +129,42 @@ def save_random_encoder(a, seed: int, out: Path, pretrain_flags: list[str]) -> P
     return ckpt
 
 
+ENV_STATE = "observation.environment_state"
+
+
+def dataset_features(root: Path) -> dict:
+    return json.loads((root / "meta" / "info.json").read_text())["features"]
+
+
+def without_privileged_state(flags: list[str], features: dict) -> list[str]:
+    """The preset grounds pretraining on the cube pose too (training only). Demos recorded without it (the ones this
+    comparison needs, see check_demos) ground on the robot state alone."""
+    keys = flag_value(flags, "policy.state_keys")
+    if keys is None or ENV_STATE in features:
+        return flags
+    kept = [k for k in keys.strip("[]").split(",") if k and k != ENV_STATE]
+    return with_flags(flags, policy__state_keys=f"[{','.join(kept)}]")
+
+
+def check_demos(root: Path, methods: list[str]) -> None:
+    """ACT feeds observation.environment_state (the true cube pose) to its transformer whenever the dataset has it,
+    and lerobot-eval would then hand it the true pose at every step: a privileged input psg_jepa never gets."""
+    if "act" in methods and ENV_STATE in dataset_features(root):
+        raise SystemExit(
+            f"{root} has {ENV_STATE} (the true cube pose), which ACT would read as an input at training and at eval. "
+            "Compare on demos recorded without it: lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 "
+            "--root=data/tc50_pixels --image_size=72x96 --cameras=top (no --env_state), then --root=data/tc50_pixels")
+
+
+def act_budget_s(a, seed: int) -> float:
+    """Equal wall-clock budget: ACT trains as long as the psg run of the same seed took for its whole pipeline
+    (pretrain + encode + train), or --budget_min when given or when no psg run has finished."""
+    psg = a.out / f"psg_s{seed}" / "result.json"
+    if a.budget_min is None and psg.is_file():
+        return json.loads(psg.read_text())["train_seconds"]
+    return (a.budget_min or 45.0) * 60
+
+
 def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict:
     episodes = f"--dataset.episodes=[{','.join(map(str, range(a.episodes)))}]"
     data = [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={a.root}", episodes]
@@ -140,7 +176,7 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
         encoder = save_random_encoder(a, seed, wm, preset["pretrain"])
         times["pretrain"] = time.time() - t0
     else:
-        flags = with_flags(preset["pretrain"], policy__variant=method)
+        flags = with_flags(without_privileged_state(preset["pretrain"], dataset_features(a.root)), policy__variant=method)
         times["pretrain"] = run_logged([BIN / "lerobot-train", "--policy.type=psg_world_model", *data, *flags,
                                         *common, f"--output_dir={wm}"], run_dir / "pretrain.log")
         encoder = wm / "checkpoints" / "last" / "pretrained_model"
@@ -162,9 +198,11 @@ def run_act(a, seed: int, run_dir: Path) -> dict:
            episodes, "--policy.pretrained_backbone_weights=null", "--policy.device=cpu", "--policy.push_to_hub=false",
            "--wandb.enable=false", f"--seed={seed}", "--steps=1000000", f"--save_freq={a.act_save_freq}",
            "--log_freq=50", f"--num_workers={a.act_workers}", f"--output_dir={out}"]
-    seconds = run_logged(cmd, run_dir / "train.log", timeout=a.budget_min * 60)
+    budget = act_budget_s(a, seed)
+    seconds = run_logged(cmd, run_dir / "train.log", timeout=budget)
     ckpt = last_complete_checkpoint(out)
-    return {"checkpoint": str(ckpt), "seconds": {"train": seconds}, "act_steps": int(ckpt.parent.name)}
+    return {"checkpoint": str(ckpt), "seconds": {"train": seconds}, "act_steps": int(ckpt.parent.name),
+            "budget_s": round(budget, 1)}
 
 
 def one_run(a, method: str, seed: int, preset: dict) -> dict:
@@ -185,7 +223,8 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
     total, trainable = parameter_counts(Path(res["checkpoint"]))
     res.update(method=method, seed=seed, **ev, eval_seconds=round(time.time() - t0, 1),
                train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,
-               budget_min=a.budget_min, episodes=a.episodes, eval_episodes=a.eval_episodes)
+               budget_min=round(res.get("budget_s", res["seconds"].get("train", 0)) / 60, 1) if method == "act"
+               else None, episodes=a.episodes, eval_episodes=a.eval_episodes)
     result_file.write_text(json.dumps(res, indent=2))
     print(f"[policy_vs_act] {method} seed {seed}: success {ev['success_rate']:.2f}", flush=True)
     return res
@@ -218,7 +257,9 @@ def report(a) -> None:
         ax.set_xticks(list(range(i + 1)), [m for m in METHODS if any(r["method"] == m for r in rows)][: i + 1])
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1)
-    ax.set_title(f"ALOHA transfer cube, {rows[0]['eval_episodes']} episodes, {rows[0]['budget_min']} min budget")
+    act_budgets = [r["budget_min"] for r in rows if r["method"] == "act" and r.get("budget_min")]
+    budget = f"{np.mean(act_budgets):.0f}-minute" if act_budgets else "no ACT"
+    ax.set_title(f"ALOHA transfer cube, {rows[0]['eval_episodes']} episodes, {budget} budget")
     fig.tight_layout()
     plot = REPO / "docs" / "policy_vs_act.png"
     fig.savefig(plot, dpi=120)
@@ -226,8 +267,9 @@ def report(a) -> None:
     body = "\n".join([
         f"Generated by `python benchmarks/policy_vs_act.py --report` on {time.strftime('%Y-%m-%d')} (commit {commit}) "
         f"from {len(rows)} finished runs under `{a.out}`: {rows[0]['episodes']} demos, a "
-        f"{rows[0]['budget_min']}-minute training budget per run, `lerobot-eval` on {rows[0]['eval_episodes']} "
-        "aloha_fast episodes (seeds from 1000).", "", *lines, "", "![policy vs ACT](policy_vs_act.png)"])
+        f"{budget} training budget for ACT (by default the psg run's whole pipeline time of the same seed: "
+        f"pretrain + encode + train), `lerobot-eval` on {rows[0]['eval_episodes']} aloha_fast episodes (seeds from "
+        "1000). The demos have no observation.environment_state, which ACT would read as an input.", "", *lines, "", "![policy vs ACT](policy_vs_act.png)"])
     write_section(SECTION, "psg_jepa vs ACT at equal budget", body)
     print("\n".join(lines))
 
@@ -239,7 +281,8 @@ def main() -> None:
     p.add_argument("--image_hw", default="72x96", help="the dataset's (and eval's) image size, HxW")
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--seeds", default="0,1,2")
-    p.add_argument("--budget_min", type=float, default=30.0, help="training wall time per run (ACT's stopping time)")
+    p.add_argument("--budget_min", type=float, default=None,
+                   help="ACT's training wall time per run; default: the psg run of the same seed's pipeline time")
     p.add_argument("--act_save_freq", type=int, default=100)
     p.add_argument("--act_workers", type=int, default=1)
     p.add_argument("--eval_episodes", type=int, default=50)
@@ -257,6 +300,7 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
     a.root, a.out = a.root.resolve(), a.out.resolve()
+    check_demos(a.root, a.methods.split(","))
     for seed in (int(s) for s in a.seeds.split(",")):
         for method in a.methods.split(","):
             one_run(a, method, seed, preset)
