@@ -53,10 +53,10 @@ EVAL_JSON = {"probe": "probes.json", "rollout": "rollout.json", "plan": "plan.js
 NO_VERDICT = "no verdict"
 DATASET_NAMES = {"aloha_transfer_cube": "ALOHA transfer cube", "ogbench_cube": "OGBench cube (play)"}
 
-# Section 9's main job: 1500 steps of this recipe (model_size=cpu, batch 16, one loader worker) in 1232 s on this
-# 2-core machine with two to four other jobs on it, i.e. about 20 minutes a run; and the same step count as the
-# runs of sections 7-8, so the study's numbers sit beside theirs.
-CPU_PRETRAIN_STEPS = 1500
+# About 20 minutes a run on the idle 2-core machine: docs/scaling.md measured this recipe end to end at 0.38 s per
+# step with two loader workers (3000 steps: 19 min). Twice the 1500 steps of sections 7-8, because psg and lewm tied
+# on held-out probes after 1000 steps and an independent run separated them only after 2000 (measured lessons).
+CPU_PRETRAIN_STEPS = 3000
 
 PRESETS: dict[str, dict] = {
     "cpu": {
@@ -77,7 +77,7 @@ PRESETS: dict[str, dict] = {
         "steps": CPU_PRETRAIN_STEPS,
         "pretrain": ["--policy.model_size=cpu", "--policy.frameskip=5", "--policy.optimizer_lr=5e-4",
                      "--policy.scheduler_warmup_steps=100", "--policy.sigreg_num_proj=256", "--batch_size=16",
-                     "--num_workers=1", "--log_freq=100", "--save_freq=250"],
+                     "--num_workers=2", "--log_freq=100", "--save_freq=250"],
         "precision": "float32 (CPU)",
         "floors": ["random:cpu", "pixels:16"],
         # Probes fit on the last 60 pretraining episodes and test on the 60 held-out ones (as in section 7): every
@@ -91,10 +91,10 @@ PRESETS: dict[str, dict] = {
         "plan_seeds": [0],  # planner seeds per world-model seed; the spread reported is over world-model seeds
         # LeWM's CEM (300 samples, 30 elites, 30 iterations) costs about 9x this per env decision on 2 cores.
         "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
-        # Seconds per stage, for the dry run's estimate: pretrain is section 9's measurement; data is section 7's
+        # Seconds per stage, for the dry run's estimate: pretrain is docs/scaling.md's step time; data is section 7's
         # recording rate (200 demos in 742 s, 2 workers) and a 3-episode OGBench timing here (6.6 s per episode,
         # 1 worker); the evaluations are guesses, not measured at this scale.
-        "estimate_s": {"data": 1300, "pretrain": 1230, "probe": 900, "rollout": 300, "plan": 1500},
+        "estimate_s": {"data": 1300, "pretrain": 1140, "probe": 900, "rollout": 300, "plan": 1500},
     },
     "gpu": {
         "description": "LeWM scale on one GPU: 224 px ViT-tiny (model_size=lewm), batch 128, LeWM's optimizer",
