@@ -8,11 +8,12 @@
 
 and print the success rate. Every command is printed before it runs, so each stage can be rerun by hand.
 
-    python examples/aloha_transfer_cube.py                     # small CPU default (2 cores, about 20 min)
+    python examples/aloha_transfer_cube.py                     # the CPU main job (2 cores, about an hour)
     python examples/aloha_transfer_cube.py --config gpu        # full size, one GPU
     python examples/aloha_transfer_cube.py --out runs/tc --train_steps 300 --eval_episodes 2   # a quicker look
 
-The presets live in configs/policy/aloha_transfer_cube_{cpu,gpu}.json (CLI flags per stage). Stages whose output
+The presets live in configs/policy/aloha_transfer_cube_{cpu,gpu}.json (CLI flags per stage); `--config` also takes a
+preset file, e.g. configs/policy/aloha_insertion_cpu.json (the same recipe on ALOHA insertion). Stages whose output
 already exists are skipped, so an interrupted run resumes where it stopped. `--stock_eval` also evaluates the same
 checkpoint on LeRobot's stock `--env.type=aloha` (480x640, shadows: slower, and visually unlike the fast env).
 A training stage killed mid-way (a session limit, Ctrl-C) resumes from its last checkpoint with LeRobot's
@@ -163,7 +164,8 @@ def main() -> None:
     results = {}
     evals = [("eval", preset["eval"])]
     if a.stock_eval:
-        evals.append(("eval_stock", ["--env.type=aloha", "--env.task=AlohaTransferCube-v0", "--eval.batch_size=1"]))
+        evals.append(("eval_stock", ["--env.type=aloha", f"--env.task={_flag(preset['eval'], 'env.task')}",
+                                     "--eval.batch_size=1"]))
     for stage, flags in evals:
         eval_dir = out / stage
         if eval_dir.exists():
