@@ -105,7 +105,12 @@ def test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy(encoder_ckpt
                                        f"--output_dir={tmp_path / 'preloaded'}"],
                                capture_output=True, text=True, timeout=600)
     assert preloaded.returncode == 0, preloaded.stderr[-3000:]
-    for run in ("run", "preloaded"):
+    # Images alone: only the action is normalized at load (LeRobot's pipeline still needs an observation).
+    images_only = subprocess.run(args + ["--policy.visual_readout=patches", "--policy.preload_encoded=true",
+                                         "--policy.use_proprio=false", f"--output_dir={tmp_path / 'images_only'}"],
+                                 capture_output=True, text=True, timeout=600)
+    assert images_only.returncode == 0, images_only.stderr[-3000:]
+    for run in ("run", "preloaded", "images_only"):
         policy = PSGJEPAPolicy.from_pretrained(tmp_path / run / "checkpoints" / "last" / "pretrained_model")
         assert policy.config.cameras == ["observation.images.top"]
         frames = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.state": torch.zeros(1, 2)}

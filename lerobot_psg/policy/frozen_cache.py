@@ -72,6 +72,9 @@ def encode_frames(policy: PSGJEPAPolicy, table, repo_id: str, batch_size: int = 
                         batch_size, visual_dtype, cfg.device, progress)
 
 
+_UNREAD_OBSERVATION = "observation.psg_unread"
+
+
 def normalized_columns(cfg: PSGJEPAConfig, preprocessor, table) -> dict:
     """The state, env state (each only if the policy of config `cfg` reads it) and action of every frame,
     normalized by the policy's preprocessor (LeRobot's own normalization step, with the dataset's statistics)."""
@@ -80,6 +83,11 @@ def normalized_columns(cfg: PSGJEPAConfig, preprocessor, table) -> dict:
         columns[OBS_STATE] = torch.as_tensor(table.column(OBS_STATE), dtype=torch.float32)
     if cfg.uses_env_state:
         columns[OBS_ENV_STATE] = torch.as_tensor(table.column(OBS_ENV_STATE), dtype=torch.float32)
+    if len(columns) == 1:
+        # LeRobot's pipeline refuses a transition without an observation (its batch-dimension step); a policy on
+        # images alone (--policy.use_proprio=false) normalizes only the action, so give it an observation that no
+        # step reads: it has no statistics (the normalizer skips it) and already has its batch axis.
+        columns[_UNREAD_OBSERVATION] = torch.zeros(len(columns[ACTION]), 1)
     normalized = preprocessor(columns)
     return {"state": normalized.get(OBS_STATE), "env_state": normalized.get(OBS_ENV_STATE),
             "action": normalized[ACTION], "episode": np.asarray(table.episode)}
