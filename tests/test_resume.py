@@ -12,6 +12,8 @@ What is compared, and why it can be exact (docs/resume.md has the sources):
   `last` only after a complete save, so the resume starts from the complete one and rewrites the broken one.
 - Data order: LeRobot's EpisodeAwareSampler is a pure function of (seed, epoch), and on resume lerobot-train puts it
   at the right epoch and offset (the "Resuming data order at epoch E, sample S" line is checked against the step).
+  accelerate then calls the sampler's set_epoch with its own pass counter (0 in the resumed process); the plugin
+  keeps the sampler's own epoch (lerobot_psg/resume_data_order.py), so a kill after the first epoch resumes exactly.
   Both datasets here have a partial last batch and the resumed part crosses epoch boundaries.
 - RNG: the pretraining stage draws SIGReg projections and predictor dropout (0.1) at every step; the policy run sets
   head_dropout=0.1 (its default is 0, i.e. no randomness at all). LeRobot restores the global RNGs on resume, but the
@@ -39,7 +41,9 @@ import torch
 from conftest import cli
 from safetensors.torch import load_file
 
-STEPS, SAVE_FREQ, KILL_AT = 30, 2, 2
+# Killed in the second epoch of both runs (8 pretraining batches an epoch, 11 policy batches): before the plugin's
+# lerobot_psg/resume_data_order.py, accelerate reset the resumed sampler to epoch 0 there.
+STEPS, SAVE_FREQ, KILL_AT = 30, 2, 12
 COMMON = ["--dataset.repo_id=local/synthetic_arm", f"--steps={STEPS}", f"--save_freq={SAVE_FREQ}", "--batch_size=4",
           "--num_workers=0", "--policy.device=cpu", "--wandb.enable=false", "--log_freq=1", "--seed=7"]
 WORLD_MODEL = ["--policy.type=psg_world_model", "--policy.model_size=tiny", "--policy.frameskip=2",

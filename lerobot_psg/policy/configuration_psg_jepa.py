@@ -14,7 +14,7 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from lerobot_psg import dataset_windows
+from lerobot_psg import dataset_windows, resume_data_order
 from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.presets import adamw_preset, cosine_warmup_preset, encoder_normalization_mapping
 # The encoder's geometry. With `encoder_path` it is read from the checkpoint (and saved in this policy's
@@ -120,6 +120,7 @@ class PSGJEPAConfig(PreTrainedConfig):
     def __post_init__(self):
         super().__post_init__()
         dataset_windows.install()  # windows for the cameras and the action only (see windowed_keys)
+        resume_data_order.install()  # exact data order after a resume past the first epoch
         if self.encoder_path is None:
             if self.model_size not in SIZE_PRESETS:
                 raise PSGConfigError(

@@ -9,7 +9,7 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
-from lerobot_psg import dataset_windows
+from lerobot_psg import dataset_windows, resume_data_order
 from lerobot_psg.errors import PSGConfigError
 from lerobot_psg.recording_meta import read_recording_meta
 from lerobot_psg.presets import adamw_preset, cosine_warmup_preset, encoder_normalization_mapping
@@ -81,6 +81,7 @@ class PSGWorldModelConfig(PreTrainedConfig):
     def __post_init__(self):
         super().__post_init__()
         dataset_windows.install()  # windows for the keys this stage reads only (see windowed_keys)
+        resume_data_order.install()  # exact data order after a resume past the first epoch
         if self.variant not in variant_names():
             raise PSGConfigError(f"Unknown variant {self.variant!r}. Choose one of: {', '.join(variant_names())}")
         if self.model_size not in SIZE_PRESETS:
