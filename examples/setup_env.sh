@@ -30,6 +30,11 @@ if [ ! -f "$STAMP" ] || [ "$ROOT/pyproject.toml" -nt "$STAMP" ]; then
   echo "[setup] installing lerobot_psg[$EXTRAS] (first time: a few minutes, torch is large)"
   "$VENV/bin/python" -m pip install -q -e "$ROOT[$EXTRAS]"
   touch "$STAMP"
+  # Optional, offered once: torchcodec (LeRobot's first choice) decodes video about 4x faster than the pyav fallback
+  # here, and needs a system FFmpeg 4-8 (docs/scaling.md, "End-to-end pretraining throughput").
+  if ! command -v ffmpeg >/dev/null 2>&1; then
+    echo "[setup] optional: install FFmpeg (Debian/Ubuntu: apt-get install ffmpeg) so LeRobot decodes video with torchcodec, about 4x faster than pyav (docs/scaling.md)"
+  fi
 fi
 export PATH="$VENV/bin:$PATH"
 export PY="$VENV/bin/python"
