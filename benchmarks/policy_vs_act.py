@@ -223,8 +223,7 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
     total, trainable = parameter_counts(Path(res["checkpoint"]))
     res.update(method=method, seed=seed, **ev, eval_seconds=round(time.time() - t0, 1),
                train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,
-               budget_min=round(res.get("budget_s", res["seconds"].get("train", 0)) / 60, 1) if method == "act"
-               else None, episodes=a.episodes, eval_episodes=a.eval_episodes)
+               budget_min=round(res["budget_s"] / 60, 1) if "budget_s" in res else None, episodes=a.episodes, eval_episodes=a.eval_episodes)
     result_file.write_text(json.dumps(res, indent=2))
     print(f"[policy_vs_act] {method} seed {seed}: success {ev['success_rate']:.2f}", flush=True)
     return res
