@@ -102,8 +102,11 @@ def test_tiny_run_end_to_end(video_dataset, tmp_path):
     result = json.loads((out / "r.json").read_text())
     assert result["settings"]["batch"] == 4 and result["settings"]["video"]
     assert result["model_only"]["frames_per_s"] > 0 and len(result["model_only"]["runs"]) == 2
-    (run,) = result["end_to_end"]
-    assert run["ok"] and run["workers"] == 1 and run["backend"] == "pyav"
+    # One run per backend that loads here (torchcodec only where a system FFmpeg is installed).
+    runs = {r["backend"]: r for r in result["end_to_end"]}
+    assert set(runs) == {"pyav", "torchcodec"} - set(result["unavailable_backends"])
+    run = runs["pyav"]
+    assert run["ok"] and run["workers"] == 1
     assert run["windows"] == 2 and run["updt_s"] > 0 and run["step_s"] > 0 and run["frames_per_s"] > 0
     assert run["pct_of_model_only"] == pytest.approx(100 * run["frames_per_s"] / result["model_only"]["frames_per_s"])
     assert "--policy.model_size=tiny" in run["cmd"] and "--dataset.video_backend=pyav" in run["cmd"]
