@@ -10,7 +10,9 @@ ordinary LeRobot checkpoint and evaluates it on `aloha_fast` over env seeds `--e
 
 The levers are flags: `--state_only --env_state` (no camera; joints + true cube pose: the ceiling of everything
 after the encoder), `--encoder` (a psg_world_model checkpoint; none: random init of `--size`), `--readout`
-(cls | patches), `--cams`, `--steps`, `--chunk`, `--exec` (actions per query), `--te` (ACT temporal ensembling),
+(cls | patches), `--estimate_env_state` (the cube pose estimated from the cameras, trained on the recorded one,
+fed to the head), `--bottleneck` (the head then reads only the robot state and the estimate), `--cams`, `--steps`,
+`--chunk`, `--exec` (actions per query), `--te` (ACT temporal ensembling),
 `--episodes`. Each finished run appends one line to `--results` (JSON lines); `--checkpoint` evaluates a saved one.
 
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_levers.py --state_only --env_state --steps 10000 \\
@@ -44,6 +46,7 @@ def build(a, meta):
     cfg = PSGJEPAConfig(encoder_path=a.encoder, model_size=a.size, camera_keys=cams, use_env_state=a.env_state,
                         freeze_encoder=True, chunk_size=a.chunk, n_action_steps=a.exec,
                         temporal_ensemble_coeff=a.te, visual_readout=a.readout, readout_queries=a.queries,
+                        estimate_env_state=a.estimate_env_state, head_reads_visual=not a.bottleneck,
                         optimizer_lr=a.lr, device=a.device)
     policy = make_policy(cfg, ds_meta=meta)
     pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
@@ -107,6 +110,10 @@ def main() -> None:
     p.add_argument("--cams", default="top")
     p.add_argument("--state_only", action="store_true")
     p.add_argument("--env_state", action="store_true", help="feed observation.environment_state (true cube pose)")
+    p.add_argument("--estimate_env_state", action="store_true",
+                   help="estimate the cube pose from the cameras (trained on the recorded one) and feed it to the head")
+    p.add_argument("--bottleneck", action="store_true",
+                   help="with --estimate_env_state: the head reads only the robot state and the estimate")
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--bs", type=int, default=64)
     p.add_argument("--lr", type=float, default=3e-4)

@@ -83,14 +83,14 @@ def test_predict_action_chunk_shape_and_loss():
 def test_select_action_queue_queries_every_n_action_steps():
     policy = PSGJEPAPolicy(make_config(chunk_size=8, n_action_steps=5))
     chunks = []
-    real_forward = policy.model.forward
+    real_decode = policy.model.decode_with_estimate
 
     def spy(*args, **kwargs):
-        out = real_forward(*args, **kwargs)
-        chunks.append(out)
+        out = real_decode(*args, **kwargs)
+        chunks.append(out[0])
         return out
 
-    policy.model.forward = spy
+    policy.model.decode_with_estimate = spy
     obs = frames()
     actions = [policy.select_action(obs) for _ in range(12)]
     assert len(chunks) == 3  # steps 0, 5, 10
@@ -105,8 +105,8 @@ def test_select_action_queue_queries_every_n_action_steps():
 def test_select_action_pairs_current_frame_with_the_one_frame_gap_steps_back():
     policy = PSGJEPAPolicy(make_config(frame_gap=2, chunk_size=1, n_action_steps=1))
     seen = []
-    real_forward = policy.model.forward
-    policy.model.forward = lambda images, *a, **k: (seen.append(images[0].clone()), real_forward(images, *a, **k))[1]
+    real_encode = policy.model.encode
+    policy.model.encode = lambda images, *a, **k: (seen.append(images[0].clone()), real_encode(images, *a, **k))[1]
     for t in range(5):
         policy.select_action(frames(value=float(t) / 10))
     earlier = [float(x[0, 0, 0, 0, 0]) * 10 for x in seen]

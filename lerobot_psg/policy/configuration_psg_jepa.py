@@ -54,6 +54,16 @@ class PSGJEPAConfig(PreTrainedConfig):
             world model's latent is unchanged, only the policy reads more of the encoder.
         use_env_state: also feed `observation.environment_state` (object poses; LeRobot's key) through its own
             projector. The env must report it (aloha_fast: --env.include_env_state=true).
+        estimate_env_state: learn to estimate `observation.environment_state` from the visual features (an MLP,
+            trained on the dataset's recorded object poses with an MSE of weight `env_state_loss_weight`) and feed
+            the estimate to the head where `use_env_state` feeds the true one. The env state is a training label
+            only: at eval the policy needs the cameras (and the robot state), never the object poses. In training
+            the head reads the recorded pose (teacher forcing: it learns what a policy on the true state learns),
+            at eval the estimate. Why: on ALOHA transfer cube a head on the true cube pose succeeds, one on the
+            frozen latent does not, and the latent does place the cube (docs/results.md section 10).
+        head_reads_visual: with `estimate_env_state`, also feed the visual features to the head. false: the head
+            reads only the robot state and the estimated env state (a state bottleneck: what the head learns from
+            50 demos is a function of a few numbers, not of a 128-d latent per frame).
         allow_encoder_camera_mismatch: use an encoder pretrained on a camera that this policy does not see.
         chunk_size / n_action_steps: actions predicted per query / executed open-loop before the next query.
         temporal_ensemble_coeff: ACT's temporal ensembling (None: off). A chunk is predicted at every step and
@@ -88,6 +98,9 @@ class PSGJEPAConfig(PreTrainedConfig):
     use_proprio: bool = True
     proprio_hidden_dim: int = 256
     use_env_state: bool = False
+    estimate_env_state: bool = False
+    env_state_loss_weight: float = 1.0
+    head_reads_visual: bool = True
     visual_readout: str = "cls"
     readout_queries: int = 16
     readout_value_dim: int = 64
@@ -153,6 +166,15 @@ class PSGJEPAConfig(PreTrainedConfig):
         if self.preload_encoded and not self.freeze_encoder:
             raise PSGConfigError("--policy.preload_encoded=true trains on a frozen encoder's stored outputs: add "
                                  "--policy.freeze_encoder=true (to fine-tune the encoder, train on the image dataset)")
+        if self.estimate_env_state and self.use_env_state:
+            raise PSGConfigError("--policy.estimate_env_state=true feeds the head an estimate of the env state in place "
+                                 "of the observed one: drop --policy.use_env_state=true (or the estimate)")
+        if not self.head_reads_visual and not self.estimate_env_state:
+            raise PSGConfigError("--policy.head_reads_visual=false leaves the cameras unread unless the env state is "
+                                 "estimated from them: add --policy.estimate_env_state=true, or keep "
+                                 "head_reads_visual=true")
+        if self.env_state_loss_weight <= 0:
+            raise PSGConfigError(f"env_state_loss_weight must be > 0, got {self.env_state_loss_weight}")
         if self.n_obs_steps != 1:
             raise PSGConfigError("psg_jepa sets its observation window with frame_gap; leave n_obs_steps at 1")
 
@@ -228,13 +250,31 @@ class PSGJEPAConfig(PreTrainedConfig):
 
     @property
     def uses_env_state(self) -> bool:
+        """The head reads the observed env state (at train and eval time)."""
         return self.use_env_state and self.env_state_feature is not None
+
+    @property
+    def estimates_env_state(self) -> bool:
+        """The env state is estimated from the cameras; the observed one is a training label only."""
+        return self.estimate_env_state and self.env_state_feature is not None
+
+    @property
+    def trains_on_env_state(self) -> bool:
+        """Training reads the dataset's env state, as an input or as the estimator's label."""
+        return self.uses_env_state or self.estimates_env_state
 
     def validate_features(self) -> None:
         available = sorted(k for k, f in self.input_features.items() if f.type is FeatureType.VISUAL)
         if self.use_env_state and self.env_state_feature is None:
             raise ValueError(f"--policy.use_env_state=true needs '{OBS_ENV_STATE}' in the dataset, which has none. "
                              "Record it (lerobot-psg-record writes it for ALOHA), or pass --policy.use_env_state=false.")
+        if self.estimate_env_state and self.env_state_feature is None:
+            raise ValueError(f"--policy.estimate_env_state=true learns '{OBS_ENV_STATE}' from the dataset, which has "
+                             "none. Record the object poses with the demos (lerobot-psg-record --env_state), or pass "
+                             "--policy.estimate_env_state=false.")
+        if self.estimate_env_state and self.camera_keys is not None and not self.camera_keys:
+            raise ValueError("--policy.estimate_env_state=true estimates the env state from the cameras, and "
+                             "--policy.camera_keys=[] leaves none: keep a camera")
         if self.camera_keys is not None and not self.camera_keys:
             if not (self.uses_proprio or self.uses_env_state):
                 raise ValueError("--policy.camera_keys=[] leaves the policy no input: keep a camera, or use "

@@ -21,7 +21,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 from lerobot_psg.policy.encoded_dataset import READOUT_OUTPUT, encode_table, encoded_key, read_encoded_meta
-from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy, check_finite, chunk_l1_loss
+from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy, check_finite
 from lerobot_psg.policy.processor_psg_jepa import make_psg_jepa_pre_post_processors
 from lerobot_psg.pretrain.statistics import read_columns
 
@@ -81,7 +81,7 @@ def normalized_columns(cfg: PSGJEPAConfig, preprocessor, table) -> dict:
     columns = {ACTION: torch.as_tensor(table.column(ACTION), dtype=torch.float32)}
     if cfg.uses_proprio:
         columns[OBS_STATE] = torch.as_tensor(table.column(OBS_STATE), dtype=torch.float32)
-    if cfg.uses_env_state:
+    if cfg.trains_on_env_state:
         columns[OBS_ENV_STATE] = torch.as_tensor(table.column(OBS_ENV_STATE), dtype=torch.float32)
     if len(columns) == 1:
         # LeRobot's pipeline refuses a transition without an observation (its batch-dimension step); a policy on
@@ -128,7 +128,7 @@ class PreloadedEncodedDataset:
                 "--output_root=<encoded>) and train on the encoded dataset, or drop --policy.preload_encoded.")
         keys = [encoded_key(c) for c in config.cameras]
         numeric = [ACTION] + ([OBS_STATE] if config.uses_proprio else []) + \
-                  ([OBS_ENV_STATE] if config.uses_env_state else [])
+                  ([OBS_ENV_STATE] if config.trains_on_env_state else [])
         columns = read_columns(root, [*keys, *numeric, "episode_index", "index"])
         visual = None
         if keys:
@@ -190,7 +190,8 @@ def train_head(policy: PSGJEPAPolicy, cache: CachedInputs, steps: int, batch_siz
     for step in bar:
         t = torch.randint(len(cache), (batch_size,), generator=generator)
         visual, state, env_state, actions, is_pad = head_batch(cache, bounds, t, cfg.frame_gap, cfg.chunk_size)
-        loss = chunk_l1_loss(policy.model.decode(visual, state, env_state), actions, is_pad)
+        actions_hat, estimate = policy.model.decode_with_estimate(visual, state, env_state)
+        loss, _ = policy.training_loss(actions_hat, actions, is_pad, estimate, env_state)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, cfg.optimizer_grad_clip_norm)

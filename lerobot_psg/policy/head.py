@@ -84,3 +84,18 @@ class SpatialAttentionPool(nn.Module):
         values = torch.einsum("bqp,bpv->bqv", weights, self.value(x))
         where = torch.einsum("bqp,pc->bqc", weights, self.coords)
         return torch.cat([values, where], dim=-1).flatten(1)
+
+
+class EnvStateEstimator(nn.Module):
+    """Visual features of a query (every camera, both frames) -> the normalized env state (object poses).
+
+    LayerNorm -> Linear -> GELU -> Linear -> GELU -> Linear: a probe of what the features say about the objects,
+    trained on the recorded poses and read by the head in their place at eval."""
+
+    def __init__(self, in_dim: int, env_state_dim: int, hidden_dim: int = 256):
+        super().__init__()
+        self.net = nn.Sequential(nn.LayerNorm(in_dim), nn.Linear(in_dim, hidden_dim), nn.GELU(),
+                                 nn.Linear(hidden_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, env_state_dim))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.net(features)

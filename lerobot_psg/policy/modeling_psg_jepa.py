@@ -24,7 +24,7 @@ from lerobot_psg.errors import CheckpointError, PSGConfigError
 from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 from lerobot_psg.policy.encoded_dataset import (ENCODED_PREFIX, READOUT_OUTPUT, _chw, camera_key, encoded_key,
                                                 encoder_outputs, read_encoded_meta)
-from lerobot_psg.policy.head import ActionChunkHead, ProprioProjector, SpatialAttentionPool
+from lerobot_psg.policy.head import ActionChunkHead, EnvStateEstimator, ProprioProjector, SpatialAttentionPool
 from lerobot_psg.training_rng import TrainingRNG, TrainingRNGMixin
 from lerobot_psg.world_model.config import ENCODER_GEOMETRY_FIELDS, WorldModelConfig
 from lerobot_psg.world_model.encoder import ImageEncoder, check_image_range
@@ -164,7 +164,7 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         frames equal); (B, 2, C, H, W) are (earlier, current). Never NaN: non-finite inputs are refused, and a
         non-finite result (weights that hold NaN) raises instead of reaching the robot."""
         self.eval()
-        chunk = self._predict(batch)
+        chunk = self._predict(batch)[0]
         if not torch.isfinite(chunk).all():
             raise FloatingPointError(
                 "psg_jepa computed NaN or inf actions from finite inputs: its weights hold NaN or inf (a training run "
@@ -176,12 +176,34 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         with self.training_randomness():
             if self._preloaded is not None:
                 return self._forward_preloaded(batch)
-            actions_hat = self._predict(batch)
+            labels = self._env_state_labels(batch) if self.config.estimates_env_state else None
+            actions_hat, estimate = self._predict(batch, env_state_labels=labels)
         if ACTION not in batch:
             raise ValueError(f"training psg_jepa needs the batch's '{ACTION}' chunk (B, chunk_size, action_dim), which "
                              f"lerobot-train builds from the dataset's action feature; this batch has {sorted(batch)}")
-        l1_loss = self._l1_loss(actions_hat, batch[ACTION], batch.get("action_is_pad"), batch.get("index"))
-        return l1_loss, {"l1_loss": l1_loss.item()}
+        return self.training_loss(actions_hat, batch[ACTION], batch.get("action_is_pad"), estimate, labels,
+                                  batch.get("index"))
+
+    def training_loss(self, actions_hat: Tensor, actions: Tensor, is_pad: Tensor | None,
+                      estimate: Tensor | None = None, env_state: Tensor | None = None, index=None
+                      ) -> tuple[Tensor, dict]:
+        """The L1 of the action chunk [+ env_state_loss_weight * the MSE of the estimated env state], and what
+        lerobot-train logs of it. Every training path (lerobot-train on images, on encoded data, preloaded, and
+        frozen_cache.train_head) goes through here."""
+        loss = self._l1_loss(actions_hat, actions, is_pad, index)
+        info = {"l1_loss": loss.item()}
+        if estimate is not None:
+            env_loss = F.mse_loss(estimate, env_state.to(estimate.dtype))
+            loss = loss + self.config.env_state_loss_weight * env_loss
+            info["env_state_loss"] = env_loss.item()
+        return loss, info
+
+    def _env_state_labels(self, batch: dict[str, Tensor]) -> Tensor:
+        """The recorded env state of the batch's current step, normalized: the estimator's training label."""
+        dtype = next(self.model.head.parameters()).dtype
+        return _current(batch, OBS_ENV_STATE, "estimate_env_state=true",
+                        "Train on a dataset recorded with the object poses (lerobot-psg-record --env_state).",
+                        self.config.env_state_feature, dtype)
 
     def _l1_loss(self, actions_hat: Tensor, actions: Tensor, is_pad: Tensor | None, index=None) -> Tensor:
         """The training loss, refusing targets that would turn the weights into NaN at the optimizer step."""
@@ -211,19 +233,27 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         task_ids = self._task_ids(batch.get("task"), len(actions), actions.device) if cfg.condition_on_task else None
         device = next(self.model.head.parameters()).device
         # No per-step NaN check of the inputs: PreloadedEncodedDataset checked every frame once, when it loaded.
-        moved = [None if x is None else x.to(device) for x in (visual, state, env_state, actions, is_pad)]
-        actions_hat = self.model.decode(*moved[:3], task_ids)
-        l1_loss = self._l1_loss(actions_hat, moved[3], moved[4], batch["index"])
-        return l1_loss, {"l1_loss": l1_loss.item()}
+        visual, state, env_state, actions, is_pad = [None if x is None else x.to(device)
+                                                     for x in (visual, state, env_state, actions, is_pad)]
+        actions_hat, estimate = self.model.decode_with_estimate(visual, state, env_state, task_ids)
+        return self.training_loss(actions_hat, actions, is_pad, estimate, env_state, batch["index"])
 
     # --- batch -> tensors --------------------------------------------------------------------------------
-    def _predict(self, batch: dict[str, Tensor]) -> Tensor:
-        """The chunk for a batch of camera frames, or of a `lerobot-psg-encode` dataset's encoder outputs."""
+    def _predict(self, batch: dict[str, Tensor], env_state_labels: Tensor | None = None
+                 ) -> tuple[Tensor, Tensor | None]:
+        """(chunk, estimated env state or None) for a batch of camera frames, or of a `lerobot-psg-encode`
+        dataset's encoder outputs. `env_state_labels`: the recorded env state the head reads in training when the
+        policy estimates it."""
         encoded = [encoded_key(k) for k in self.config.cameras]
         if encoded and all(k in batch for k in encoded):
             _, state, env_state, task_ids = self._model_inputs(batch, with_images=False)
-            return self.model.decode(self._encoded_visual(batch, encoded), state, env_state, task_ids)
-        return self.model(*self._model_inputs(batch))
+            visual = self._encoded_visual(batch, encoded)
+        else:
+            images, state, env_state, task_ids = self._model_inputs(batch)
+            visual = self.model.encode(images)
+        if env_state_labels is not None:
+            env_state = env_state_labels
+        return self.model.decode_with_estimate(visual, state, env_state, task_ids)
 
     def _encoded_visual(self, batch: dict[str, Tensor], keys: list[str]) -> Tensor:
         """(B, 2, F) flattened encoder outputs per camera -> what `PSGJEPA.encode` returns."""
@@ -342,12 +372,16 @@ class PSGJEPA(nn.Module):
                 self.readout = SpatialAttentionPool(config.embed_dim, self.encoder.patch_grid,
                                                     config.readout_queries, config.readout_value_dim)
                 per_frame += self.readout.out_dim
-            in_dim += len(config.cameras) * 2 * per_frame
-        self.proprio_projector = self.env_state_projector = None
+            visual_dim = len(config.cameras) * 2 * per_frame
+            if config.head_reads_visual:
+                in_dim += visual_dim
+        self.proprio_projector = self.env_state_projector = self.env_state_estimator = None
         if config.uses_proprio:
             self.proprio_projector = ProprioProjector(config.robot_state_feature.shape[0], config.proprio_hidden_dim)
             in_dim += config.proprio_hidden_dim
-        if config.uses_env_state:
+        if config.estimates_env_state:
+            self.env_state_estimator = EnvStateEstimator(visual_dim, config.env_state_feature.shape[0])
+        if config.uses_env_state or config.estimates_env_state:
             self.env_state_projector = ProprioProjector(config.env_state_feature.shape[0], config.proprio_hidden_dim)
             in_dim += config.proprio_hidden_dim
         self.task_embedding = None
@@ -380,23 +414,39 @@ class PSGJEPA(nn.Module):
     def decode(self, visual: Tensor | None, state: Tensor | None = None, env_state: Tensor | None = None,
                task_ids: Tensor | None = None) -> Tensor:
         """`encode`'s output [+ state, env state, task ids] -> (B, chunk_size, action_dim)."""
-        features = []
+        return self.decode_with_estimate(visual, state, env_state, task_ids)[0]
+
+    def decode_with_estimate(self, visual: Tensor | None, state: Tensor | None = None,
+                             env_state: Tensor | None = None, task_ids: Tensor | None = None
+                             ) -> tuple[Tensor, Tensor | None]:
+        """(action chunk, env state estimated from `visual` or None). With `estimate_env_state` the head reads
+        `env_state` when given (the recorded pose, in training) and the estimate otherwise (at eval); the estimate
+        is detached there, so the action loss does not train the estimator: only its own loss does."""
+        features, estimate = [], None
         if visual is not None:
-            if self.readout is None:
-                features.append(visual.flatten(1))
-            else:
-                with torch.set_grad_enabled(torch.is_grad_enabled() and not self.config.freeze_encoder):
-                    features.append(self.encoder.latent(visual).flatten(1))
-                patches = visual[..., 1:, :]
-                pooled = self.readout(patches.flatten(0, -3))
-                features.append(pooled.view(visual.shape[0], -1))
+            visual_features = self._visual_features(visual)
+            if self.config.head_reads_visual:
+                features.append(visual_features)
+            if self.env_state_estimator is not None:
+                estimate = self.env_state_estimator(visual_features)
+                if env_state is None:
+                    env_state = estimate.detach()
         if self.proprio_projector is not None:
             features.append(self.proprio_projector(state))
         if self.env_state_projector is not None:
             features.append(self.env_state_projector(env_state))
         if self.task_embedding is not None:
             features.append(self.task_embedding(task_ids))
-        return self.head(torch.cat(features, dim=-1))
+        return self.head(torch.cat(features, dim=-1)), estimate
+
+    def _visual_features(self, visual: Tensor) -> Tensor:
+        """`encode`'s output -> (B, F): the latents of every camera and frame [+ the patch readout]."""
+        if self.readout is None:
+            return visual.flatten(1)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.config.freeze_encoder):
+            latents = self.encoder.latent(visual).flatten(1)
+        pooled = self.readout(visual[..., 1:, :].flatten(0, -3))
+        return torch.cat([latents, pooled.view(visual.shape[0], -1)], dim=-1)
 
 
 def chunk_l1_loss(actions_hat: Tensor, actions: Tensor, action_is_pad: Tensor | None = None) -> Tensor:
@@ -465,7 +515,7 @@ def _check_cameras_present(config: PSGJEPAConfig, batch: dict) -> None:
 def _check_dataset_has_features(config: PSGJEPAConfig, dataset_meta) -> None:
     """The config may come from a file or an earlier checkpoint; its declared inputs must exist in the dataset."""
     needed = (list(config.cameras) + ([OBS_STATE] if config.uses_proprio else [])
-              + ([OBS_ENV_STATE] if config.uses_env_state else []) + [ACTION])
+              + ([OBS_ENV_STATE] if config.trains_on_env_state else []) + [ACTION])
     missing = [k for k in needed if k not in dataset_meta.features and encoded_key(k) not in dataset_meta.features]
     if missing:
         raise ValueError(

@@ -1,0 +1,130 @@
+"""psg_jepa's `estimate_env_state`: the object pose estimated from the cameras, trained on the recorded pose, read by
+the head in its place. In training the head reads the recorded pose and only the estimator's own loss trains the
+estimator; at eval the policy needs no env state and ignores one that is given. Through lerobot-train too."""
+
+import json
+import os
+import subprocess
+
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_psg.errors import PSGConfigError
+from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
+
+CAM, ENV = "observation.images.top", "observation.environment_state"
+H, W, S, E, A = 24, 32, 2, 7, 2
+
+
+def make_config(env_state=True, **kwargs) -> PSGJEPAConfig:
+    inputs = {CAM: PolicyFeature(type=FeatureType.VISUAL, shape=(3, H, W)),
+              "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(S,))}
+    if env_state:
+        inputs[ENV] = PolicyFeature(type=FeatureType.ENV, shape=(E,))
+    kwargs.setdefault("estimate_env_state", True)
+    return PSGJEPAConfig(input_features=inputs, output_features={"action": PolicyFeature(type=FeatureType.ACTION,
+                         shape=(A,))}, device="cpu", model_size="tiny", head_hidden_dim=32, chunk_size=4,
+                         n_action_steps=4, **kwargs)
+
+
+def training_batch(b=4):
+    return {CAM: torch.rand(b, 2, 3, H, W), "observation.state": torch.randn(b, S), ENV: torch.randn(b, E),
+            "action": torch.randn(b, 4, A), "action_is_pad": torch.zeros(b, 4, dtype=torch.bool)}
+
+
+def test_bad_settings_are_refused_with_the_fix():
+    with pytest.raises(PSGConfigError, match="drop --policy.use_env_state"):
+        make_config(use_env_state=True)
+    with pytest.raises(PSGConfigError, match="estimate_env_state=true"):
+        make_config(estimate_env_state=False, head_reads_visual=False)
+    with pytest.raises(PSGConfigError, match="env_state_loss_weight"):
+        make_config(env_state_loss_weight=0.0)
+    with pytest.raises(ValueError, match="--env_state"):
+        PSGJEPAPolicy(make_config(env_state=False))
+    with pytest.raises(ValueError, match="keep a camera"):
+        PSGJEPAPolicy(make_config(camera_keys=[]))
+
+
+@pytest.mark.parametrize("head_reads_visual", [True, False])
+def test_training_loss_adds_the_estimate_and_the_head_reads_the_recorded_pose(head_reads_visual):
+    torch.manual_seed(0)
+    policy = PSGJEPAPolicy(make_config(head_reads_visual=head_reads_visual)).train()
+    batch = training_batch()
+    loss, info = policy.forward(batch)
+    assert set(info) == {"l1_loss", "env_state_loss"}
+    assert loss.item() == pytest.approx(info["l1_loss"] + info["env_state_loss"], rel=1e-5)
+    # The estimator learns from its own loss only: the action loss does not reach it.
+    policy.zero_grad()
+    l1 = policy.training_loss(*policy._predict(batch, env_state_labels=batch[ENV])[:1], batch["action"],
+                              batch["action_is_pad"])[0]
+    l1.backward()
+    assert all(p.grad is None or not p.grad.any() for p in policy.model.env_state_estimator.parameters())
+    # In training the head reads the recorded pose: another pose changes the chunk, another image (bottleneck) not.
+    with torch.no_grad():
+        a = policy._predict(batch, env_state_labels=batch[ENV])[0]
+        b = policy._predict(batch, env_state_labels=batch[ENV] + 1)[0]
+        c = policy._predict({**batch, CAM: torch.rand_like(batch[CAM])}, env_state_labels=batch[ENV])[0]
+    assert not torch.allclose(a, b)
+    assert torch.allclose(a, c) != head_reads_visual
+
+
+def test_at_eval_the_env_state_is_not_needed_and_a_given_one_is_ignored():
+    torch.manual_seed(0)
+    policy = PSGJEPAPolicy(make_config(head_reads_visual=False)).eval()
+    obs = {CAM: torch.rand(2, 3, H, W), "observation.state": torch.randn(2, S)}
+    chunk = policy.predict_action_chunk(obs)
+    assert torch.equal(chunk, policy.predict_action_chunk({**obs, ENV: torch.randn(2, E)}))
+    # The head reads the estimate, which follows the image.
+    assert not torch.allclose(chunk, policy.predict_action_chunk({**obs, CAM: torch.rand(2, 3, H, W)}))
+    assert policy.select_action(obs).shape == (2, A)
+
+
+def test_the_estimator_learns_the_pose_from_the_image():
+    """A pose that is a function of the image (its mean brightness) is learned to well below its spread."""
+    torch.manual_seed(0)
+    policy = PSGJEPAPolicy(make_config(head_reads_visual=False, optimizer_lr=3e-3))
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    def batch():
+        b = training_batch(32)
+        level = torch.rand(32)
+        b[CAM] = level.view(32, 1, 1, 1, 1).expand(32, 2, 3, H, W).clone()
+        b[ENV] = (level[:, None] - 0.5) * 3.4 * torch.ones(1, E)  # spread about 1, as normalized targets are
+        return b
+    policy.train()
+    first = None
+    for step in range(150):
+        loss, info = policy.forward(batch())
+        opt.zero_grad(); loss.backward(); opt.step()
+        first = first if first is not None else info["env_state_loss"]
+    assert info["env_state_loss"] < 0.1 * first
+
+
+def test_lerobot_train_logs_the_estimate_loss_and_lerobot_eval_runs_without_env_state(tmp_path):
+    from conftest import cli
+
+    from lerobot_psg.sim.record import record_dataset
+
+    root = tmp_path / "data"
+    record_dataset("aloha_transfer_cube", num_episodes=1, root=root, image_size=(48, 64), cameras=("top",),
+                   env_state=True, progress=False)
+    common = ["--policy.device=cpu"]
+    res = subprocess.run([cli("lerobot-train"), "--policy.type=psg_jepa", "--policy.model_size=tiny",
+                          "--policy.estimate_env_state=true", "--policy.head_reads_visual=false",
+                          "--policy.head_hidden_dim=32", "--policy.chunk_size=4", "--policy.n_action_steps=4",
+                          "--dataset.repo_id=local/aloha_transfer_cube", f"--dataset.root={root}", "--steps=3",
+                          "--batch_size=4", "--num_workers=0", "--log_freq=1", f"--output_dir={tmp_path / 'p'}",
+                          *common, "--wandb.enable=false"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "env_state_loss:" in res.stdout + res.stderr
+    ckpt = tmp_path / "p" / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((ckpt / "config.json").read_text())["estimate_env_state"] is True
+    # aloha_fast without --env.include_env_state: the policy reads its estimate, not the env's cube pose.
+    res = subprocess.run([cli("lerobot-eval"), f"--policy.path={ckpt}", "--env.type=aloha_fast",
+                          "--env.task=AlohaTransferCube-v0", "--env.observation_height=48",
+                          "--env.observation_width=64", "--env.episode_length=10", "--eval.n_episodes=1",
+                          "--eval.batch_size=1", f"--output_dir={tmp_path / 'e'}", *common],
+                         capture_output=True, text=True, timeout=600, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert json.loads((tmp_path / "e" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
