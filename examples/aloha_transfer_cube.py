@@ -33,7 +33,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-BIN = Path(sys.executable).parent  # the console scripts of this environment (where the plugin is installed)
+# The console scripts of this environment (where the plugin is installed); PSG_BIN points elsewhere, e.g. at the
+# bin/ of a `pip install --target` folder (examples/gpu_check.sh).
+BIN = Path(os.environ.get("PSG_BIN") or Path(sys.executable).parent)
 
 
 def load_preset(name_or_path: str) -> dict:
