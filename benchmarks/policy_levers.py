@@ -71,8 +71,11 @@ def cached_inputs(a, policy, pre, table):
 
 
 @torch.no_grad()
-def evaluate_inprocess(policy, pre, post, cams: list[str], image_hw, n_episodes: int, first_seed: int):
-    """lerobot-eval's loop for one env: LeRobot's observation conversion, the policy's processors, its queue."""
+def evaluate_inprocess(policy, pre, post, cams: list[str], image_hw, n_episodes: int, first_seed: int,
+                       observation_hook=None):
+    """lerobot-eval's loop for one env: LeRobot's observation conversion, the policy's processors, its queue.
+    `observation_hook(batch, seed, t)`, if given, may change the converted observation before the policy sees it
+    (benchmarks/pose_precision.py shifts the cube pose with it)."""
     from lerobot.envs.utils import preprocess_observation
 
     from lerobot_psg.sim.aloha import FastAlohaEnv
@@ -84,10 +87,12 @@ def evaluate_inprocess(policy, pre, post, cams: list[str], image_hw, n_episodes:
         obs, _ = env.reset(seed=seed)
         policy.reset()
         best = 0.0
-        for _ in range(400):  # aloha_fast's episode_length
+        for t in range(400):  # aloha_fast's episode_length
             batch = preprocess_observation({k: (np.ascontiguousarray(v) if isinstance(v, np.ndarray) else
                                                 {c: np.ascontiguousarray(i) for c, i in v.items()})
                                             for k, v in obs.items()})
+            if observation_hook is not None:
+                batch = observation_hook(batch, seed, t)
             action = post(policy.select_action(pre(batch)))[0].numpy()
             obs, reward, terminated, _, _ = env.step(action)
             best = max(best, reward)

@@ -1,0 +1,151 @@
+"""How precisely must psg_jepa know the ALOHA cube, and how precisely does a frozen encoder place it?
+
+Two measurements (docs/results.md section 10), on the same demos and env seeds as benchmarks/policy_levers.py:
+
+- `bias`: a policy on the true cube pose (`policy_levers.py --state_only --env_state --save <dir>`), evaluated on
+  aloha_fast with the cube's (x, y) shifted by a fixed offset per episode (a random direction per env seed, the
+  same for every offset size) before the policy reads it. The success kept at each offset is the precision an
+  estimate of the cube pose must reach.
+- `probe`: an MLP from a frozen encoder's latent (one camera, the current frame) to the cube's (x, y), fit on the
+  frames of some demos and tested on others; RMS error in cm over every test frame and over the test frames before
+  the grasp (the cube has moved less than 5 mm from where it started).
+
+    python benchmarks/pose_precision.py bias --checkpoint outputs/x/state_10k --offsets_cm 0,1,2 --n_eval 10
+    python benchmarks/pose_precision.py probe --encoders psg=outputs/wm_psg,pixels:16 --root data/tc200
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from policy_levers import REPO_ID, evaluate_inprocess  # noqa: E402
+
+ENV_STATE = "observation.environment_state"
+
+
+def episodes(spec: str) -> list[int]:
+    """'0-39' or '0,5,7' -> episode indices."""
+    if "-" in spec:
+        first, last = (int(x) for x in spec.split("-"))
+        return list(range(first, last + 1))
+    return [int(x) for x in spec.split(",")]
+
+
+def shifted_cube(offset_m: float):
+    """An observation hook: the cube's (x, y) moved by `offset_m` in a direction drawn once per env seed."""
+    def hook(batch, seed, t):
+        angle = np.random.default_rng(seed).uniform(0, 2 * np.pi)
+        shift = torch.tensor([np.cos(angle), np.sin(angle)], dtype=batch[ENV_STATE].dtype) * offset_m
+        batch = dict(batch)
+        batch[ENV_STATE] = batch[ENV_STATE].clone()
+        batch[ENV_STATE][:, :2] += shift
+        return batch
+    return hook
+
+
+def run_bias(a) -> list[dict]:
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
+
+    ckpt = Path(a.checkpoint)
+    ckpt = ckpt / "pretrained_model" if (ckpt / "pretrained_model").is_dir() else ckpt
+    policy = PSGJEPAPolicy.from_pretrained(ckpt)
+    if not policy.config.uses_env_state:
+        sys.exit(f"{ckpt} does not read {ENV_STATE}: train one on the true cube pose first "
+                 "(benchmarks/policy_levers.py --state_only --env_state --save <dir>)")
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    rows = []
+    for cm in (float(x) for x in a.offsets_cm.split(",")):
+        t0 = time.time()
+        res = evaluate_inprocess(policy, pre, post, policy.config.cameras, (72, 96), a.n_eval, a.eval_seed,
+                                 observation_hook=shifted_cube(cm / 100))
+        rows.append({"measurement": "bias", "checkpoint": str(ckpt), "offset_cm": cm, "n_eval": a.n_eval,
+                     "eval_seed": a.eval_seed, **res, "eval_seconds": round(time.time() - t0, 1)})
+        print(f"offset {cm:.1f} cm: success {res['success_rate']:.2f}, mean max reward {res['avg_max_reward']:.2f}",
+              flush=True)
+    return rows
+
+
+def run_probe(a) -> list[dict]:
+    from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
+    from lerobot_psg.evaluation.encoders import build_encoder
+    from lerobot_psg.policy.encoded_dataset import encode_table
+
+    train_eps, test_eps = episodes(a.train_episodes), episodes(a.test_episodes)
+    table = load_frame_table(DatasetArgs(repo_id=REPO_ID, root=a.root, episodes=sorted({*train_eps, *test_eps})))
+    ep = np.asarray(table.episode)
+    xy = torch.as_tensor(table.column(ENV_STATE)[:, :2], dtype=torch.float32)
+    first = {e: np.flatnonzero(ep == e)[0] for e in np.unique(ep)}
+    still = ((xy - xy[[first[e] for e in ep]]).norm(dim=1) < 0.005).numpy()
+    train, test = np.isin(ep, train_eps), np.isin(ep, test_eps)
+    mean, std = xy[train].mean(0), xy[train].std(0)
+    target = (xy - mean) / std
+    rows = []
+    for item in a.encoders.split(","):
+        encoder = build_encoder(item, seed=a.seed)  # lerobot-psg-probe's specs: checkpoints, random:, pixels:
+        name, path = encoder.label, encoder.spec
+        latents = encode_table(encoder.module, "latent", table, [a.camera], REPO_ID)[:, 0].float()
+        torch.manual_seed(a.seed)
+        d = latents.shape[1]
+        mlp = torch.nn.Sequential(torch.nn.LayerNorm(d), torch.nn.Linear(d, 256), torch.nn.GELU(),
+                                  torch.nn.Linear(256, 256), torch.nn.GELU(), torch.nn.Linear(256, 2))
+        opt = torch.optim.AdamW(mlp.parameters(), lr=1e-3, weight_decay=1e-4)
+        rng, idx = np.random.default_rng(a.seed), np.flatnonzero(train)
+        for _ in range(a.steps):
+            b = torch.as_tensor(rng.choice(idx, 256))
+            loss = ((mlp(latents[b]) - target[b]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            err_cm = ((mlp(latents) - target) * std).norm(dim=1) * 100
+        rms = lambda m: round(float(err_cm[m].pow(2).mean().sqrt()), 2)  # noqa: E731
+        row = {"measurement": "probe", "encoder": name, "path": path, "camera": a.camera, "root": a.root,
+               "train_episodes": a.train_episodes, "test_episodes": a.test_episodes,
+               "rms_cm_train": rms(train), "rms_cm_test": rms(test), "rms_cm_test_pre_grasp": rms(test & still)}
+        rows.append(row)
+        print(f"{name}: RMS cube (x, y) error, test {row['rms_cm_test']} cm, before the grasp "
+              f"{row['rms_cm_test_pre_grasp']} cm (train {row['rms_cm_train']} cm)", flush=True)
+    return rows
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="measurement", required=True)
+    b = sub.add_parser("bias", help="success of a true-state policy when its cube pose is off by a fixed offset")
+    b.add_argument("--checkpoint", required=True)
+    b.add_argument("--offsets_cm", default="0,1,2")
+    b.add_argument("--n_eval", type=int, default=20)
+    b.add_argument("--eval_seed", type=int, default=1000)
+    q = sub.add_parser("probe", help="RMS error of an MLP from frozen latents to the cube's (x, y)")
+    q.add_argument("--encoders", required=True,
+                   help="name=spec,... with lerobot-psg-probe's specs: a checkpoint, random:<size>, pixels:<side>")
+    q.add_argument("--root", default="data/tc200")
+    q.add_argument("--camera", default="observation.images.top")
+    q.add_argument("--train_episodes", default="0-39")
+    q.add_argument("--test_episodes", default="40-49")
+    q.add_argument("--steps", type=int, default=3000)
+    q.add_argument("--seed", type=int, default=0)
+    p.add_argument("--results", type=Path, default=Path("outputs/pose_precision.jsonl"))
+    a = p.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    rows = run_bias(a) if a.measurement == "bias" else run_probe(a)
+    a.results.parent.mkdir(parents=True, exist_ok=True)
+    with open(a.results, "a") as f:
+        for row in rows:
+            f.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()
