@@ -6,6 +6,8 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
   aloha_fast with the cube's (x, y) shifted by a fixed offset per episode (a random direction per env seed, the
   same for every offset size) before the policy reads it. The success kept at each offset is the precision an
   estimate of the cube pose must reach.
+- `estimate`: a policy trained with `--policy.estimate_env_state=true`, evaluated in LeRobot's loop, with the RMS
+  error of its own cube (x, y) estimate against the env's true pose, on every step and before the grasp.
 - `probe`: an MLP from a frozen encoder's latent (one camera, the current frame) to the cube's (x, y), fit on the
   frames of some demos and tested on others; RMS error in cm over every test frame and over the test frames before
   the grasp (the cube has moved less than 5 mm from where it started).
@@ -76,6 +78,56 @@ def run_bias(a) -> list[dict]:
     return rows
 
 
+def run_estimate(a) -> list[dict]:
+    """The estimate the head reads, against the true cube pose, in the eval loop itself."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
+
+    ckpt = Path(a.checkpoint)
+    ckpt = ckpt / "pretrained_model" if (ckpt / "pretrained_model").is_dir() else ckpt
+    policy = PSGJEPAPolicy.from_pretrained(ckpt)
+    if not policy.config.estimates_env_state:
+        sys.exit(f"{ckpt} does not estimate {ENV_STATE}: train one with --policy.estimate_env_state=true")
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    normalizer = next(step for step in pre.steps if hasattr(step, "stats") and ENV_STATE in (step.stats or {}))
+    std = torch.as_tensor(normalizer.stats[ENV_STATE]["std"], dtype=torch.float32)[:2]
+    estimates, errors = [], []  # the head's estimate per step; (error in cm, cube moved from its start) per step
+    policy.model.env_state_estimator.register_forward_hook(lambda m, i, out: estimates.append(out.detach()[0, :2]))
+    state = {}
+
+    def hook(batch, seed, t):
+        true = batch[ENV_STATE][0, :2].float()
+        if t == 0:
+            state["start"] = true
+        state["true"], state["moved"] = true, bool((true - state["start"]).norm() > 0.005)
+        return batch
+
+    # evaluate_inprocess calls the hook before the policy: pair each step's estimate with its pose afterwards.
+    poses = []
+
+    def record(batch, seed, t):
+        batch = hook(batch, seed, t)
+        poses.append((state["true"], state["moved"]))
+        return batch
+
+    t0 = time.time()
+    res = evaluate_inprocess(policy, pre, post, policy.config.cameras, (72, 96), a.n_eval, a.eval_seed,
+                             observation_hook=record)
+    mean = torch.as_tensor(normalizer.stats[ENV_STATE]["mean"], dtype=torch.float32)[:2]
+    for est, (true, moved) in zip(estimates, poses):
+        errors.append((float(((est.float() * std + mean) - true).norm()) * 100, moved))
+    err = np.array([e for e, _ in errors])
+    still = np.array([not m for _, m in errors])
+    row = {"measurement": "estimate", "checkpoint": str(ckpt), "n_eval": a.n_eval, "eval_seed": a.eval_seed, **res,
+           "rms_cm_all": round(float(np.sqrt((err ** 2).mean())), 2),
+           "rms_cm_pre_grasp": round(float(np.sqrt((err[still] ** 2).mean())), 2),
+           "eval_seconds": round(time.time() - t0, 1)}
+    print(f"success {res['success_rate']:.2f}; the head's cube (x, y) estimate is off by {row['rms_cm_all']} cm RMS "
+          f"({row['rms_cm_pre_grasp']} cm before the grasp)", flush=True)
+    return [row]
+
+
 def run_probe(a) -> list[dict]:
     from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
     from lerobot_psg.evaluation.encoders import build_encoder
@@ -127,6 +179,10 @@ def main() -> None:
     b.add_argument("--offsets_cm", default="0,1,2")
     b.add_argument("--n_eval", type=int, default=20)
     b.add_argument("--eval_seed", type=int, default=1000)
+    e = sub.add_parser("estimate", help="success and the closed-loop error of an estimate_env_state policy")
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--n_eval", type=int, default=10)
+    e.add_argument("--eval_seed", type=int, default=1000)
     q = sub.add_parser("probe", help="RMS error of an MLP from frozen latents to the cube's (x, y)")
     q.add_argument("--encoders", required=True,
                    help="name=spec,... with lerobot-psg-probe's specs: a checkpoint, random:<size>, pixels:<side>")
@@ -140,7 +196,7 @@ def main() -> None:
     a = p.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    rows = run_bias(a) if a.measurement == "bias" else run_probe(a)
+    rows = {"bias": run_bias, "estimate": run_estimate, "probe": run_probe}[a.measurement](a)
     a.results.parent.mkdir(parents=True, exist_ok=True)
     with open(a.results, "a") as f:
         for row in rows:
