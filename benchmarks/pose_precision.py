@@ -10,7 +10,8 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
   error of its own cube (x, y) estimate against the env's true pose, on every step and before the grasp.
 - `probe`: an MLP from a frozen encoder's latent (one camera, the current frame) to the cube's (x, y), fit on the
   frames of some demos and tested on others; RMS error in cm over every test frame and over the test frames before
-  the grasp (the cube has moved less than 5 mm from where it started).
+  the grasp (the cube's (x, y) is still within 5 mm of where it started: the reach, the grasp and the lift, before
+  the hand-over carries it sideways; its height is left out, since the cube settles onto the table at reset).
 
     python benchmarks/pose_precision.py bias --checkpoint outputs/x/state_10k --offsets_cm 0,1,2 --n_eval 10
     python benchmarks/pose_precision.py probe --encoders psg=outputs/wm_psg,pixels:16 --root data/tc200
@@ -54,18 +55,25 @@ def shifted_cube(offset_m: float):
     return hook
 
 
-def run_bias(a) -> list[dict]:
+def load_policy(checkpoint: str, needs: str, fix: str):
+    """(checkpoint dir, policy, preprocessor, postprocessor); exits with `fix` unless the config's `needs` holds."""
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 
-    ckpt = Path(a.checkpoint)
+    ckpt = Path(checkpoint)
     ckpt = ckpt / "pretrained_model" if (ckpt / "pretrained_model").is_dir() else ckpt
     policy = PSGJEPAPolicy.from_pretrained(ckpt)
-    if not policy.config.uses_env_state:
-        sys.exit(f"{ckpt} does not read {ENV_STATE}: train one on the true cube pose first "
-                 "(benchmarks/policy_levers.py --state_only --env_state --save <dir>)")
+    if not getattr(policy.config, needs):
+        sys.exit(f"{ckpt}: {fix}")
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    return ckpt, policy, pre, post
+
+
+def run_bias(a) -> list[dict]:
+    ckpt, policy, pre, post = load_policy(a.checkpoint, "uses_env_state", f"it does not read {ENV_STATE}: train "
+                                          "one on the true cube pose first (benchmarks/policy_levers.py "
+                                          "--state_only --env_state --save <dir>)")
     rows = []
     for cm in (float(x) for x in a.offsets_cm.split(",")):
         t0 = time.time()
@@ -80,16 +88,8 @@ def run_bias(a) -> list[dict]:
 
 def run_estimate(a) -> list[dict]:
     """The estimate the head reads, against the true cube pose, in the eval loop itself."""
-    from lerobot.policies.factory import make_pre_post_processors
-
-    from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
-
-    ckpt = Path(a.checkpoint)
-    ckpt = ckpt / "pretrained_model" if (ckpt / "pretrained_model").is_dir() else ckpt
-    policy = PSGJEPAPolicy.from_pretrained(ckpt)
-    if not policy.config.estimates_env_state:
-        sys.exit(f"{ckpt} does not estimate {ENV_STATE}: train one with --policy.estimate_env_state=true")
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
+    ckpt, policy, pre, post = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
+                                          "train one with --policy.estimate_env_state=true")
     normalizer = next(step for step in pre.steps if hasattr(step, "stats") and ENV_STATE in (step.stats or {}))
     std = torch.as_tensor(normalizer.stats[ENV_STATE]["std"], dtype=torch.float32)[:2]
     estimates, errors = [], []  # the head's estimate per step; (error in cm, cube moved from its start) per step
