@@ -15,6 +15,7 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
 
     python benchmarks/pose_precision.py bias --checkpoint outputs/x/state_10k --offsets_cm 0,1,2 --n_eval 10
     python benchmarks/pose_precision.py probe --encoders psg=outputs/wm_psg,pixels:16 --root data/tc200
+    python benchmarks/pose_precision.py plot --out docs/img/pose_precision.png   # both, from --results
 """
 
 from __future__ import annotations
@@ -171,6 +172,38 @@ def run_probe(a) -> list[dict]:
     return rows
 
 
+def run_plot(a) -> list[dict]:
+    """Success against the offset fed to the head, beside each encoder's probe error before the grasp."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in a.results.read_text().splitlines() if line.strip()]
+    bias = {r["offset_cm"]: r for r in rows if r["measurement"] == "bias"}  # the last run of each offset
+    probes = {r["encoder"]: r for r in rows if r["measurement"] == "probe"}
+    if not bias or not probes:
+        sys.exit(f"{a.results} needs both bias and probe rows: run those measurements first")
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [1, 1.4]})
+    offsets = sorted(bias)
+    left.plot(offsets, [100 * bias[o]["success_rate"] for o in offsets], "o-", color="tab:blue")
+    left.set(xlabel="cube (x, y) error fed to the true-state head (cm)", ylabel="success (%)", ylim=(0, 100),
+             title=f"how precisely the head must know the cube ({bias[offsets[0]]['n_eval']} episodes)")
+    left.axhline(80, color="grey", ls=":", lw=1)
+    names = sorted(probes, key=lambda n: probes[n]["rms_cm_test_pre_grasp"])
+    errs = [probes[n]["rms_cm_test_pre_grasp"] for n in names]
+    right.barh(names, errs, color=["tab:green" if n.startswith("pixels") else "tab:orange" for n in names])
+    right.axvline(1.0, color="grey", ls=":", lw=1)
+    right.set(xlabel="RMS cube (x, y) error before the grasp, held-out demos (cm)",
+              title="how precisely frozen features place it")
+    right.invert_yaxis()
+    fig.tight_layout()
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(a.out, dpi=110)
+    print(f"wrote {a.out}")
+    return []
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="measurement", required=True)
@@ -192,11 +225,13 @@ def main() -> None:
     q.add_argument("--test_episodes", default="40-49")
     q.add_argument("--steps", type=int, default=3000)
     q.add_argument("--seed", type=int, default=0)
+    g = sub.add_parser("plot", help="the bias curve and the probe errors of --results, as a figure")
+    g.add_argument("--out", type=Path, default=Path("docs/img/pose_precision.png"))
     p.add_argument("--results", type=Path, default=Path("outputs/pose_precision.jsonl"))
     a = p.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    rows = {"bias": run_bias, "estimate": run_estimate, "probe": run_probe}[a.measurement](a)
+    rows = {"bias": run_bias, "estimate": run_estimate, "probe": run_probe, "plot": run_plot}[a.measurement](a)
     a.results.parent.mkdir(parents=True, exist_ok=True)
     with open(a.results, "a") as f:
         for row in rows:
