@@ -8,6 +8,9 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
   estimate of the cube pose must reach.
 - `estimate`: a policy trained with `--policy.estimate_env_state=true`, evaluated in LeRobot's loop, with the RMS
   error of its own cube (x, y) estimate against the env's true pose, on every step and before the grasp.
+- `codec`: the same episodes of a recorded dataset rendered again live (the recording's seeds) and decoded from its
+  video, through an `estimate_env_state` policy: the estimate's error on each. The demos are stored as lossy video
+  while the env renders pristine frames, so a gap here is a train / eval mismatch of the frames themselves.
 - `probe`: an MLP from a frozen encoder's latent (one camera, the current frame) to the cube's (x, y), fit on the
   frames of some demos and tested on others; RMS error in cm over every test frame and over the test frames before
   the grasp (the cube's (x, y) is still within 5 mm of where it started: the reach, the grasp and the lift, before
@@ -21,6 +24,7 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -129,6 +133,60 @@ def run_estimate(a) -> list[dict]:
     return [row]
 
 
+def run_codec(a) -> list[dict]:
+    from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
+    from lerobot_psg.recording_meta import read_recording_meta
+    from lerobot_psg.sim.record import generate_episode
+
+    ckpt, policy, pre, _ = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
+                                       "train one with --policy.estimate_env_state=true")
+    normalizer = next(step for step in pre.steps if hasattr(step, "stats") and ENV_STATE in (step.stats or {}))
+    mean, std = (torch.as_tensor(normalizer.stats[ENV_STATE][k], dtype=torch.float32)[:2] for k in ("mean", "std"))
+    recording = read_recording_meta(a.root)
+    if not recording.get("seeds"):
+        sys.exit(f"{a.root} has no lerobot-psg-record metadata (meta/psg_recording.json): its episodes cannot be "
+                 "rendered again")
+    camera = policy.config.cameras[0]
+    if len(policy.config.cameras) != 1:
+        sys.exit("codec compares one camera: use a policy trained on one")
+    eps = episodes(a.episodes)
+    table = load_frame_table(DatasetArgs(repo_id=REPO_ID, root=a.root, episodes=eps))
+    table = dataclasses.replace(table, camera_key=camera)
+    decoded = torch.cat(list(iterate_images(table, REPO_ID, batch_size=256)))
+    decoded = decoded.float() / 255 if decoded.dtype == torch.uint8 else decoded.float()
+    xy = torch.as_tensor(table.column(ENV_STATE)[:, :2], dtype=torch.float32)
+    ep = np.asarray(table.episode)
+    gap = policy.config.frame_gap
+
+    @torch.no_grad()
+    def estimate(frames: torch.Tensor) -> torch.Tensor:  # (T, C, H, W) in [0, 1] -> (T, 2) metres
+        t = torch.arange(len(frames))
+        pair = torch.stack([frames[(t - gap).clamp_min(0)], frames[t]], dim=1)
+        visual = policy.model._visual_features(policy.model.encode([pair]))
+        return policy.model.env_state_estimator(visual)[:, :2] * std + mean
+
+    rows = []
+    for e in eps:
+        idx = np.flatnonzero(ep == e)
+        live = generate_episode(recording["env"], recording["seeds"][e], (camera.split(".")[-1],),
+                                tuple(recording["image_hw"]), recording["cheap_shading"],
+                                recording["episode_length"], recording["randomize"])["frames"][camera]
+        live = torch.as_tensor(np.asarray(live)).permute(0, 3, 1, 2).float() / 255
+        n = min(len(live), len(idx))
+        true = xy[idx[:n]]
+        still = (true - true[0]).norm(dim=1) < 0.005
+        err = {name: ((estimate(frames) - true).norm(dim=1) * 100)[still] for name, frames in
+               (("live", live[:n]), ("decoded", decoded[idx[:n]]))}
+        row = {"measurement": "codec", "checkpoint": str(ckpt), "root": a.root, "episode": int(e),
+               "mean_abs_pixel_difference": round(float((live[:n] - decoded[idx[:n]]).abs().mean()), 4),
+               **{f"rms_cm_pre_grasp_{k}": round(float(v.pow(2).mean().sqrt()), 2) for k, v in err.items()}}
+        rows.append(row)
+        print(f"episode {e}: |live - decoded| {row['mean_abs_pixel_difference']} per pixel; the estimate before the "
+              f"grasp is off by {row['rms_cm_pre_grasp_live']} cm on live frames, "
+              f"{row['rms_cm_pre_grasp_decoded']} cm on the decoded video", flush=True)
+    return rows
+
+
 def run_probe(a) -> list[dict]:
     from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
     from lerobot_psg.evaluation.encoders import build_encoder
@@ -216,6 +274,10 @@ def main() -> None:
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--n_eval", type=int, default=10)
     e.add_argument("--eval_seed", type=int, default=1000)
+    c = sub.add_parser("codec", help="an estimate policy on live-rendered vs video-decoded frames of the same demos")
+    c.add_argument("--checkpoint", required=True)
+    c.add_argument("--root", default="data/tc200")
+    c.add_argument("--episodes", default="160-163")
     q = sub.add_parser("probe", help="RMS error of an MLP from frozen latents to the cube's (x, y)")
     q.add_argument("--encoders", required=True,
                    help="name=spec,... with lerobot-psg-probe's specs: a checkpoint, random:<size>, pixels:<side>")
@@ -231,7 +293,8 @@ def main() -> None:
     a = p.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    rows = {"bias": run_bias, "estimate": run_estimate, "probe": run_probe, "plot": run_plot}[a.measurement](a)
+    rows = {"bias": run_bias, "estimate": run_estimate, "probe": run_probe, "plot": run_plot,
+            "codec": run_codec}[a.measurement](a)
     a.results.parent.mkdir(parents=True, exist_ok=True)
     with open(a.results, "a") as f:
         for row in rows:
