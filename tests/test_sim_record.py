@@ -153,3 +153,26 @@ def test_the_recording_carries_its_own_facts(tiny_aloha):
     assert policy.model.cfg.joint_dim == 12 and policy.config.camera_key == "observation.images.top"
     policy = make_policy(PSGWorldModelConfig(**base, joint_indices=[0, 1]), ds_meta=meta)
     assert policy.model.cfg.joint_dim == 2
+
+
+def test_lossless_recording_stores_the_env_frames_exactly(tmp_path):
+    """--video=false: images instead of AV1 video, so the frames a policy trains on are the env's renders (lossy
+    video shifted a visual cube estimate by a factor of two, docs/results.md section 10)."""
+    import numpy as np
+    import torch
+
+    from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
+    from lerobot_psg.sim.record import generate_episode, main
+
+    root = tmp_path / "lossless"
+    main(["--env=aloha_transfer_cube", "--num_episodes=1", f"--root={root}", "--image_size=48x64",
+          "--episode_length=20", "--keep_failed", "--video=false"])
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert info["features"]["observation.images.top"]["dtype"] == "image"
+    assert json.loads((root / "meta" / "psg_recording.json").read_text())["video"] is False
+    table = load_frame_table(DatasetArgs(repo_id="local/aloha_transfer_cube", root=root))
+    stored = torch.cat(list(iterate_images(table, "local/aloha_transfer_cube")))
+    live = generate_episode("aloha_transfer_cube", 0, ("top",), (48, 64), episode_length=20)
+    live = torch.as_tensor(np.asarray(live["frames"]["observation.images.top"])).permute(0, 3, 1, 2).float() / 255
+    assert stored.shape == live.shape
+    assert torch.allclose(stored.float(), live, atol=1e-6)

@@ -203,8 +203,9 @@ PAIR_TARGETS["ogbench_cube_task"] = dict(PAIR_TARGETS["ogbench_cube"])
 
 
 def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ...],
-                     env_state: bool = False) -> dict[str, dict]:
-    """LeRobotDataset ``features`` for ``env`` (images as video). ``env_state`` adds the object pose(s) as
+                     env_state: bool = False, video: bool = True) -> dict[str, dict]:
+    """LeRobotDataset ``features`` for ``env``: images as (lossy) video, or as lossless PNG images with
+    ``video=False`` (the frames a policy trains on are then the env's frames exactly). ``env_state`` adds the object pose(s) as
     observation.environment_state; it is off by default because stock LeRobot policies (ACT, Diffusion) read that
     key whenever a dataset has it, and a policy trained on the true object pose cannot run from pixels."""
     spec = ENV_SPECS[env]
@@ -212,7 +213,7 @@ def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ..
     feats: dict[str, dict] = {}
     for cam in cameras:
         feats[f"observation.images.{cam}"] = {
-            "dtype": "video",
+            "dtype": "video" if video else "image",
             "shape": (h, w, 3),
             "names": ["height", "width", "channels"],
         }

@@ -110,12 +110,15 @@ def record_dataset(
     progress: bool = True,
     require_success: bool = True,
     env_state: bool = False,
+    video: bool = True,
 ) -> Path:
     """Record ``num_episodes`` successful episodes of ``env`` into a LeRobotDataset at ``root``; returns ``root``.
 
     ``require_success=False`` also keeps unsuccessful (but complete) episodes: for tiny truncated test fixtures,
     e.g. ``record_dataset("aloha_transfer_cube", 2, root, image_size=64, episode_length=100,
-    require_success=False)``. Crashed episodes are never written.
+    require_success=False)``. Crashed episodes are never written. ``video=False`` stores the frames as lossless
+    images instead of AV1 video: the frames a policy then trains on are the env's own (docs/results.md section 10
+    measured a visual estimate twice as far off on live frames as on the decoded video of the same states).
     """
     if env not in ENV_SPECS:
         raise ValueError(f"unknown env {env!r}; valid envs: {', '.join(ENV_NAMES)}")
@@ -148,19 +151,19 @@ def record_dataset(
     refuse_existing(root, overwrite)
     with staged_dir(root, overwrite) as staging:
         _record_into(staging, root, env, spec, num_episodes, image_hw, cameras, seed_start, last_seed, num_workers,
-                     cheap_shading, length, repo_id, randomize, progress, require_success, env_state)
+                     cheap_shading, length, repo_id, randomize, progress, require_success, env_state, video)
     return root
 
 
 def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, image_hw: tuple[int, int],
                  cameras: tuple[str, ...], seed_start: int, last_seed: int, num_workers: int, cheap_shading: bool,
                  length: int, repo_id: str, randomize: bool, progress: bool, require_success: bool,
-                 env_state: bool) -> None:
+                 env_state: bool, video: bool = True) -> None:
     """Record into `staging`, which becomes `root` once this returns (the metadata written last)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    features = dataset_features(env, image_hw, cameras, env_state)
+    features = dataset_features(env, image_hw, cameras, env_state, video)
     t0 = time.time()
     ds = LeRobotDataset.create(
         repo_id=repo_id,
@@ -168,7 +171,7 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
         features=features,
         root=staging,
         robot_type=spec.robot_type,
-        use_videos=True,
+        use_videos=video,
     )
     jobs = ((env, s, cameras, image_hw, cheap_shading, length, randomize) for s in range(seed_start, last_seed + 1))
     n_ok, n_succ, n_tried, seeds_ok, seeds_failed, errors = 0, 0, 0, [], [], {}
@@ -232,6 +235,7 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
         "default_camera": f"observation.images.{cameras[0]}",
         "joint_indices": list(spec.joint_indices),
         "env_state": env_state,
+        "video": video,
         "cheap_shading": cheap_shading,
         "episode_length": length,
         "randomize": randomize,
@@ -273,6 +277,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--env_state", nargs="?", const=True, default=False, type=_bool,
                    help="also record the object pose(s) as observation.environment_state (ALOHA). Off by default: "
                         "stock policies such as ACT read that key whenever it exists, and then need it at eval")
+    p.add_argument("--video", nargs="?", const=True, default=True, type=_bool,
+                   help="store the frames as AV1 video (default; small) or, with --video=false, as lossless images "
+                        "(larger; the frames then equal the env's renders, which lossy video does not)")
     a = p.parse_args(argv)
     if a.env not in ENV_SPECS:
         p.error(f"unknown env {a.env!r}; valid envs: {', '.join(ENV_NAMES)}")
@@ -293,6 +300,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             randomize=a.randomize,
             require_success=not a.keep_failed,
             env_state=a.env_state,
+            video=a.video,
         )
     except (ValueError, FileExistsError) as e:
         print(f"lerobot-psg-record: error: {e}", file=sys.stderr)
