@@ -136,7 +136,8 @@ def main() -> None:
         run([BIN / "lerobot-psg-record", f"--env={preset['env']}",
              f"--num_episodes={a.episodes or rec['num_episodes']}", f"--root={data}", f"--image_size={h}x{w}",
              f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}", "--overwrite",
-             *(["--env_state"] if rec.get("env_state") else [])],
+             *(["--env_state"] if rec.get("env_state") else []),
+             *(["--video=false"] if rec.get("video") is False else [])],  # "video": false -> lossless frames
             out / "record.log", timings, "record")
     dataset = [f"--dataset.repo_id=local/{preset['env']}", f"--dataset.root={data}"]
 
