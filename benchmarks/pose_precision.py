@@ -91,43 +91,39 @@ def run_bias(a) -> list[dict]:
     return rows
 
 
+def env_state_xy_stats(pre) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean, std) of the cube's (x, y) in the policy's normalizer: its estimate is in those units."""
+    normalizer = next(step for step in pre.steps if hasattr(step, "stats") and ENV_STATE in (step.stats or {}))
+    return tuple(torch.as_tensor(normalizer.stats[ENV_STATE][k], dtype=torch.float32)[:2] for k in ("mean", "std"))
+
+
+def rms(err: torch.Tensor) -> float:
+    return round(float(err.pow(2).mean().sqrt()), 2)
+
+
 def run_estimate(a) -> list[dict]:
     """The estimate the head reads, against the true cube pose, in the eval loop itself."""
     ckpt, policy, pre, post = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
                                           "train one with --policy.estimate_env_state=true")
-    normalizer = next(step for step in pre.steps if hasattr(step, "stats") and ENV_STATE in (step.stats or {}))
-    std = torch.as_tensor(normalizer.stats[ENV_STATE]["std"], dtype=torch.float32)[:2]
-    estimates, errors = [], []  # the head's estimate per step; (error in cm, cube moved from its start) per step
+    mean, std = env_state_xy_stats(pre)
+    estimates, poses, still_flags, start = [], [], [], {}  # per step; and each episode's first (x, y)
     policy.model.env_state_estimator.register_forward_hook(lambda m, i, out: estimates.append(out.detach()[0, :2]))
-    state = {}
 
-    def hook(batch, seed, t):
+    def record(batch, seed, t):  # called before the policy reads the step, so the lists stay paired
         true = batch[ENV_STATE][0, :2].float()
-        if t == 0:
-            state["start"] = true
-        state["true"], state["moved"] = true, bool((true - state["start"]).norm() > 0.005)
-        return batch
-
-    # evaluate_inprocess calls the hook before the policy: pair each step's estimate with its pose afterwards.
-    poses = []
-
-    def record(batch, seed, t):
-        batch = hook(batch, seed, t)
-        poses.append((state["true"], state["moved"]))
+        start.setdefault(seed, true)
+        poses.append(true)
+        still_flags.append(bool((true - start[seed]).norm() <= 0.005))
         return batch
 
     t0 = time.time()
     res = evaluate_inprocess(policy, pre, post, policy.config.cameras, (72, 96), a.n_eval, a.eval_seed,
                              observation_hook=record)
-    mean = torch.as_tensor(normalizer.stats[ENV_STATE]["mean"], dtype=torch.float32)[:2]
-    for est, (true, moved) in zip(estimates, poses):
-        errors.append((float(((est.float() * std + mean) - true).norm()) * 100, moved))
-    err = np.array([e for e, _ in errors])
-    still = np.array([not m for _, m in errors])
+    true = torch.stack(poses)
+    err = ((torch.stack(estimates).float() * std + mean) - true).norm(dim=1) * 100
+    still = torch.as_tensor(still_flags)
     row = {"measurement": "estimate", "checkpoint": str(ckpt), "n_eval": a.n_eval, "eval_seed": a.eval_seed, **res,
-           "rms_cm_all": round(float(np.sqrt((err ** 2).mean())), 2),
-           "rms_cm_pre_grasp": round(float(np.sqrt((err[still] ** 2).mean())), 2),
-           "eval_seconds": round(time.time() - t0, 1)}
+           "rms_cm_all": rms(err), "rms_cm_pre_grasp": rms(err[still]), "eval_seconds": round(time.time() - t0, 1)}
     print(f"success {res['success_rate']:.2f}; the head's cube (x, y) estimate is off by {row['rms_cm_all']} cm RMS "
           f"({row['rms_cm_pre_grasp']} cm before the grasp)", flush=True)
     return [row]
@@ -140,8 +136,7 @@ def run_codec(a) -> list[dict]:
 
     ckpt, policy, pre, _ = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
                                        "train one with --policy.estimate_env_state=true")
-    normalizer = next(step for step in pre.steps if hasattr(step, "stats") and ENV_STATE in (step.stats or {}))
-    mean, std = (torch.as_tensor(normalizer.stats[ENV_STATE][k], dtype=torch.float32)[:2] for k in ("mean", "std"))
+    mean, std = env_state_xy_stats(pre)
     recording = read_recording_meta(a.root)
     if not recording.get("seeds"):
         sys.exit(f"{a.root} has no lerobot-psg-record metadata (meta/psg_recording.json): its episodes cannot be "
@@ -179,7 +174,7 @@ def run_codec(a) -> list[dict]:
                (("live", live[:n]), ("decoded", decoded[idx[:n]]))}
         row = {"measurement": "codec", "checkpoint": str(ckpt), "root": a.root, "episode": int(e),
                "mean_abs_pixel_difference": round(float((live[:n] - decoded[idx[:n]]).abs().mean()), 4),
-               **{f"rms_cm_pre_grasp_{k}": round(float(v.pow(2).mean().sqrt()), 2) for k, v in err.items()}}
+               **{f"rms_cm_pre_grasp_{k}": rms(v) for k, v in err.items()}}
         rows.append(row)
         print(f"episode {e}: |live - decoded| {row['mean_abs_pixel_difference']} per pixel; the estimate before the "
               f"grasp is off by {row['rms_cm_pre_grasp_live']} cm on live frames, "
@@ -220,10 +215,10 @@ def run_probe(a) -> list[dict]:
             opt.step()
         with torch.no_grad():
             err_cm = ((mlp(latents) - target) * std).norm(dim=1) * 100
-        rms = lambda m: round(float(err_cm[m].pow(2).mean().sqrt()), 2)  # noqa: E731
         row = {"measurement": "probe", "encoder": name, "path": path, "camera": a.camera, "root": a.root,
                "train_episodes": a.train_episodes, "test_episodes": a.test_episodes,
-               "rms_cm_train": rms(train), "rms_cm_test": rms(test), "rms_cm_test_pre_grasp": rms(test & still)}
+               "rms_cm_train": rms(err_cm[train]), "rms_cm_test": rms(err_cm[test]),
+               "rms_cm_test_pre_grasp": rms(err_cm[test & still])}
         rows.append(row)
         print(f"{name}: RMS cube (x, y) error, test {row['rms_cm_test']} cm, before the grasp "
               f"{row['rms_cm_test_pre_grasp']} cm (train {row['rms_cm_train']} cm)", flush=True)

@@ -381,7 +381,7 @@ class PSGJEPA(nn.Module):
             in_dim += config.proprio_hidden_dim
         if config.estimates_env_state:
             self.env_state_estimator = EnvStateEstimator(visual_dim, config.env_state_feature.shape[0])
-        if config.uses_env_state or config.estimates_env_state:
+        if config.trains_on_env_state:  # the head reads the env state, observed or estimated
             self.env_state_projector = ProprioProjector(config.env_state_feature.shape[0], config.proprio_hidden_dim)
             in_dim += config.proprio_hidden_dim
         self.task_embedding = None
