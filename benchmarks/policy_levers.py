@@ -46,6 +46,7 @@ def build(a, meta):
     cfg = PSGJEPAConfig(encoder_path=a.encoder, model_size=a.size, camera_keys=cams, use_env_state=a.env_state,
                         freeze_encoder=True, chunk_size=a.chunk, n_action_steps=a.exec,
                         temporal_ensemble_coeff=a.te, visual_readout=a.readout, readout_queries=a.queries,
+                        thumbnail_size=a.thumbnail,
                         estimate_env_state=a.estimate_env_state, head_reads_visual=not a.bottleneck,
                         optimizer_lr=a.lr, device=a.device)
     policy = make_policy(cfg, ds_meta=meta)
@@ -60,7 +61,8 @@ def cached_inputs(a, policy, pre, table):
     visual = None
     if policy.config.cameras:
         name = (a.encoder or f"random_{a.size}_{a.seed}").strip("/").replace("/", "_")
-        path = a.cache_dir / f"{name}_{a.readout}_{a.cams}_{a.episodes}_{Path(a.root).name}.pt"
+        readout = f"{a.readout}{a.thumbnail}" if a.readout == "cls_pixels" else a.readout
+        path = a.cache_dir / f"{name}_{readout}_{a.cams}_{a.episodes}_{Path(a.root).name}.pt"
         if path.is_file():
             visual = torch.load(path)
         else:
@@ -110,7 +112,8 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=50, help="train on the first N demos")
     p.add_argument("--encoder", default=None)
     p.add_argument("--size", default="cpu", help="model_size of a random-init encoder (no --encoder)")
-    p.add_argument("--readout", default="cls", choices=["cls", "patches"])
+    p.add_argument("--readout", default="cls", choices=["cls", "patches", "cls_pixels"])
+    p.add_argument("--thumbnail", type=int, default=32, help="with --readout cls_pixels: the thumbnail's side")
     p.add_argument("--queries", type=int, default=16)
     p.add_argument("--cams", default="top")
     p.add_argument("--state_only", action="store_true")

@@ -34,7 +34,7 @@ def encode(encoder, dataset, out, *extra):
                           capture_output=True, text=True, timeout=600)
 
 
-@pytest.mark.parametrize("readout", ["cls", "patches"])
+@pytest.mark.parametrize("readout", ["cls", "patches", "cls_pixels"])
 def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthetic_dataset, tmp_path, readout):
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
@@ -42,15 +42,17 @@ def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthet
 
     from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 
-    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "enc", f"--visual_readout={readout}")
+    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "enc", f"--visual_readout={readout}", "--thumbnail_size=4")
     assert res.returncode == 0, res.stderr[-2000:]
     meta = json.loads((tmp_path / "enc" / "meta" / "psg_encoded.json").read_text())
     assert meta["visual_readout"] == readout and list(meta["cameras"]) == ["observation.images.top"]
+    if readout == "cls_pixels":  # the latent, then 3 x 4 x 4 thumbnail values per frame
+        assert meta["thumbnail_size"] == 4 and meta["output_shape"] == [meta["output_shape"][0]]
 
     def policy_on(root, preload=False):
         cfg = PSGJEPAConfig(encoder_path=str(encoder_ckpt), freeze_encoder=True, visual_readout=readout,
                             readout_queries=2, readout_value_dim=4, chunk_size=4, n_action_steps=4,
-                            head_hidden_dim=32, preload_encoded=preload, device="cpu")
+                            head_hidden_dim=32, preload_encoded=preload, thumbnail_size=4, device="cpu")
         ds_meta = LeRobotDatasetMetadata(REPO_ID, root=root)
         torch.manual_seed(0)
         policy = make_policy(cfg, ds_meta=ds_meta)
@@ -83,6 +85,13 @@ def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthet
         loss_preloaded, _ = pre_policy.forward(pre_batch)
     assert torch.allclose(loss_images, loss_encoded, atol=1e-5)
     assert torch.allclose(loss_images, loss_preloaded, atol=1e-5)
+    if readout == "cls_pixels":  # a policy that wants another thumbnail is told to re-encode
+        from lerobot_psg.errors import PSGConfigError
+
+        with pytest.raises(PSGConfigError, match="--thumbnail_size=2"):
+            make_policy(PSGJEPAConfig(encoder_path=str(encoder_ckpt), freeze_encoder=True, visual_readout=readout,
+                                      thumbnail_size=2, device="cpu"),
+                        ds_meta=LeRobotDatasetMetadata(REPO_ID, root=tmp_path / "enc"))
 
 
 def test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy(encoder_ckpt, synthetic_dataset, tmp_path):

@@ -128,3 +128,20 @@ def test_lerobot_train_logs_the_estimate_loss_and_lerobot_eval_runs_without_env_
                          capture_output=True, text=True, timeout=600, env={**os.environ, "MUJOCO_GL": "egl"})
     assert res.returncode == 0, res.stderr[-3000:]
     assert json.loads((tmp_path / "e" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
+def test_the_pixels_readout_gives_the_estimator_a_normalized_thumbnail_of_each_frame():
+    """visual_readout=cls_pixels: per frame the latent, then the frame area-averaged to thumbnail_size^2 per channel
+    and normalized like the encoder's input; the estimator reads both, the bottlenecked head neither."""
+    policy = PSGJEPAPolicy(make_config(head_reads_visual=False, visual_readout="cls_pixels", thumbnail_size=2))
+    frames = torch.rand(3, 2, 3, H, W)
+    visual = policy.model.encode([frames])  # (B, cameras, 2, latent + 3 * 2 * 2)
+    enc = policy.model.encoder
+    assert visual.shape == (3, 1, 2, enc.latent_dim + 12)
+    thumb = visual[0, 0, 1, enc.latent_dim:].view(3, 2, 2)
+    top_left = frames[0, 1, :, : H // 2, : W // 2].mean(dim=(-1, -2))
+    expected = (top_left - enc.image_mean.view(3)) / enc.image_std.view(3)
+    assert torch.allclose(thumb[:, 0, 0], expected, atol=1e-5)
+    assert policy.model.env_state_estimator.net[1].in_features == 2 * (enc.latent_dim + 12)
+    with pytest.raises(PSGConfigError, match="thumbnail_size"):
+        make_config(visual_readout="cls_pixels", thumbnail_size=0)

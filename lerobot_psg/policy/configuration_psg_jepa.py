@@ -21,7 +21,7 @@ from lerobot_psg.presets import adamw_preset, cosine_warmup_preset, encoder_norm
 # config.json, so a reloaded policy rebuilds its encoder without opening the encoder checkpoint again); without
 # it it comes from `model_size`'s preset.
 from lerobot_psg.world_model.config import ENCODER_GEOMETRY_FIELDS, IMAGENET_MEAN, IMAGENET_STD, SIZE_PRESETS
-VISUAL_READOUTS = ("cls", "patches")
+VISUAL_READOUTS = ("cls", "patches", "cls_pixels")
 DEFAULT_FRAME_GAP = 5  # the world model's default frameskip, used when there is no checkpoint to read it from
 
 
@@ -51,7 +51,12 @@ class PSGJEPAConfig(PreTrainedConfig):
         visual_readout: what of the encoder the head reads per frame. "cls": the world model's latent z (the
             projected CLS token). "patches": z plus a spatial attention readout of the ViT's patch tokens
             (`readout_queries` learned queries, each giving a value and the image position it attends to); the
-            world model's latent is unchanged, only the policy reads more of the encoder.
+            world model's latent is unchanged, only the policy reads more of the encoder. "cls_pixels": z plus the
+            frame itself area-averaged to `thumbnail_size` x `thumbnail_size` (normalized like the encoder's input):
+            a 32x32 thumbnail places the ALOHA cube to 1 cm, the 64 px latent to 1.5-2 cm (docs/results.md section
+            10), so an env-state estimator may read both; the cube knowledge then no longer comes from the encoder
+            alone.
+        thumbnail_size: the thumbnail's side for visual_readout="cls_pixels".
         use_env_state: also feed `observation.environment_state` (object poses; LeRobot's key) through its own
             projector. The env must report it (aloha_fast: --env.include_env_state=true).
         estimate_env_state: learn to estimate `observation.environment_state` from the visual features (an MLP,
@@ -104,6 +109,7 @@ class PSGJEPAConfig(PreTrainedConfig):
     visual_readout: str = "cls"
     readout_queries: int = 16
     readout_value_dim: int = 64
+    thumbnail_size: int = 32
     condition_on_task: bool = False
     task_names: list[str] | None = None  # filled from the dataset's task list when condition_on_task
     task_embed_dim: int = 64
@@ -159,6 +165,8 @@ class PSGJEPAConfig(PreTrainedConfig):
         if self.visual_readout not in VISUAL_READOUTS:
             raise PSGConfigError(f"Unknown visual_readout {self.visual_readout!r}. Choose one of: "
                                  f"{', '.join(VISUAL_READOUTS)}")
+        if self.visual_readout == "cls_pixels" and self.thumbnail_size < 1:
+            raise PSGConfigError(f"thumbnail_size must be >= 1 for visual_readout=cls_pixels, got {self.thumbnail_size}")
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
             raise PSGConfigError(
                 f"temporal ensembling predicts a chunk at every step, so it needs --policy.n_action_steps=1 (got "

@@ -8,7 +8,8 @@ without decoding a video frame or running the ViT.
 
 The encoded dataset has every numeric feature and the episodes and tasks of its source, and, per camera, the
 encoder's output for each frame as `observation.encoded.<camera>` (the projected CLS latent for
-`--visual_readout=cls`, the ViT's tokens for `patches`), plus `meta/psg_encoded.json`: the encoder, the readout and
+`--visual_readout=cls`, the ViT's tokens for `patches`, the latent and a thumbnail of the frame for
+`cls_pixels`), plus `meta/psg_encoded.json`: the encoder, the readout and
 each camera's image shape. With a frozen encoder (weights and BatchNorm statistics fixed) and no image augmentation,
 those outputs are exactly what the policy computes from the images in training, so training on them is the same
 optimization at a fraction of the cost (`tests/test_encoded_dataset.py` checks a batch of each against the other).
@@ -27,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tqdm import tqdm
 
 ENCODED_PREFIX = "observation.encoded."
@@ -34,7 +36,10 @@ ENCODED_META = Path("meta") / "psg_encoded.json"
 IMAGE_PREFIX = "observation.images."
 # Columns LeRobot writes itself for every frame.
 BOOKKEEPING = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
-READOUT_OUTPUT = {"cls": "latent", "patches": "tokens"}  # what of the encoder each policy readout reads
+# What of the encoder each policy readout reads. "latent+pixels": the latent and the frame itself, area-averaged to
+# thumbnail_size x thumbnail_size (a 32x32 thumbnail places the ALOHA cube to 1 cm, the 64 px latent to 1.5-2 cm:
+# docs/results.md section 10).
+READOUT_OUTPUT = {"cls": "latent", "patches": "tokens", "cls_pixels": "latent+pixels"}
 
 
 def encoded_key(camera_key: str) -> str:
@@ -53,15 +58,32 @@ def read_encoded_meta(root) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def encoder_outputs(encoder, output: str, images: torch.Tensor) -> torch.Tensor:
-    """What a policy readout reads of the encoder: (..., C, H, W) frames -> (..., D) latents ("latent") or
-    (..., 1 + P, embed_dim) ViT tokens ("tokens"). `PSGJEPA.encode` computes exactly this per camera."""
-    return encoder.tokens(images) if output == "tokens" else encoder(images)
+def encoder_outputs(encoder, output: str, images: torch.Tensor, thumbnail_size: int | None = None) -> torch.Tensor:
+    """What a policy readout reads of the encoder: (..., C, H, W) frames -> (..., D) latents ("latent"),
+    (..., 1 + P, embed_dim) ViT tokens ("tokens"), or (..., D + C * thumbnail_size**2) latents followed by the frame's
+    thumbnail ("latent+pixels"). `PSGJEPA.encode` computes exactly this per camera."""
+    if output == "tokens":
+        return encoder.tokens(images)
+    latent = encoder(images)
+    if output == "latent+pixels":
+        return torch.cat([latent, thumbnail(encoder, images, thumbnail_size)], dim=-1)
+    return latent
+
+
+def thumbnail(encoder, images: torch.Tensor, side: int) -> torch.Tensor:
+    """(..., C, H, W) uint8 or [0, 1] frames -> (..., C * side * side): each frame area-averaged to side x side (the
+    aspect is not kept, as the encoder's resize does not keep it), normalized by the encoder's mean and std."""
+    lead, chw = images.shape[:-3], images.shape[-3:]
+    x = images.reshape(-1, *chw)
+    x = x.float() / 255.0 if x.dtype == torch.uint8 else x.to(encoder.image_mean.dtype)
+    x = (F.interpolate(x, size=(side, side), mode="area") - encoder.image_mean) / encoder.image_std
+    return x.reshape(*lead, -1)
 
 
 @torch.no_grad()
 def encode_table(encoder, output: str, table, cameras: list[str], repo_id: str, batch_size: int = 128,
-                 dtype: torch.dtype = torch.float32, device: str = "cpu", progress: bool = True) -> torch.Tensor:
+                 dtype: torch.dtype = torch.float32, device: str = "cpu", progress: bool = True,
+                 thumbnail_size: int | None = None) -> torch.Tensor:
     """`encoder_outputs` of every frame of `table` (an `evaluation.dataset.FrameTable`), per camera:
     (N, cameras, ...). The images go in as stored: the encoder resizes and normalizes them itself."""
     from lerobot_psg.evaluation.dataset import iterate_images
@@ -72,7 +94,7 @@ def encode_table(encoder, output: str, table, cameras: list[str], repo_id: str, 
         for images in tqdm(iterate_images(replace(table, camera_key=cam), repo_id, batch_size=batch_size),
                            total=-(-len(table) // batch_size), desc=f"encoding {cam}", unit="batch",
                            disable=not progress):
-            chunks.append(encoder_outputs(encoder, output, images.to(device)).to("cpu", dtype))
+            chunks.append(encoder_outputs(encoder, output, images.to(device), thumbnail_size).to("cpu", dtype))
         per_camera.append(torch.cat(chunks))
     return torch.stack(per_camera, dim=1)
 
@@ -80,8 +102,9 @@ def encode_table(encoder, output: str, table, cameras: list[str], repo_id: str, 
 def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, root: str | Path, output_root: Path,
                           cameras: list[str] | None = None, episodes: list[int] | None = None,
                           output_repo_id: str | None = None, batch_size: int = 128, overwrite: bool = False,
-                          device: str = "cpu") -> Path:
-    """Encode every frame of the source dataset (selected episodes) and write the encoded dataset."""
+                          device: str = "cpu", thumbnail_size: int = 32) -> Path:
+    """Encode every frame of the source dataset (selected episodes) and write the encoded dataset.
+    `thumbnail_size`: the side of the frame thumbnail that readout "cls_pixels" stores after the latent."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
     from lerobot_psg.evaluation.dataset import DatasetArgs, load_frame_table
@@ -90,6 +113,9 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
     if visual_readout not in READOUT_OUTPUT:
         raise ValueError(f"unknown visual_readout {visual_readout!r}; choose one of {', '.join(READOUT_OUTPUT)}")
     output = READOUT_OUTPUT[visual_readout]
+    if output == "latent+pixels" and thumbnail_size < 1:
+        raise ValueError(f"thumbnail_size must be >= 1 for --visual_readout={visual_readout}, got {thumbnail_size}")
+    thumbnail_size = thumbnail_size if output == "latent+pixels" else None
     from lerobot_psg.staging import refuse_existing, staged_dir
 
     output_root = Path(output_root)
@@ -108,13 +134,15 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
                if f["dtype"] not in ("image", "video", "string") and k not in BOOKKEEPING]
 
     with torch.no_grad():
-        probe = encoder_outputs(encoder, output, torch.zeros(1, *_chw(source.features[cameras[0]]), device=device))
+        probe = encoder_outputs(encoder, output, torch.zeros(1, *_chw(source.features[cameras[0]]), device=device),
+                                thumbnail_size)
     features = {k: dict(source.features[k]) for k in numeric}
     for cam in cameras:
         features[encoded_key(cam)] = {"dtype": "float32", "shape": (int(probe[0].numel()),), "names": None}
 
     t0 = time.time()
-    encoded = encode_table(encoder, output, table, cameras, repo_id, batch_size, device=device).flatten(2).numpy()
+    encoded = encode_table(encoder, output, table, cameras, repo_id, batch_size, device=device,
+                           thumbnail_size=thumbnail_size).flatten(2).numpy()
     per_camera = {cam: encoded[:, i] for i, cam in enumerate(cameras)}
     columns = {k: table.column(k).astype(np.float32) for k in numeric}
     tasks = source.episodes["tasks"]
@@ -137,7 +165,7 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
             out.finalize()
         meta = {
             "encoder": str(facts.path), "encoder_variant": facts.config.variant, "visual_readout": visual_readout,
-            "output": output, "output_shape": list(probe.shape[1:]),
+            "output": output, "output_shape": list(probe.shape[1:]), "thumbnail_size": thumbnail_size,
             "cameras": {c: list(_chw(source.features[c])) for c in cameras},
             "source": {"repo_id": repo_id, "root": str(Path(root).resolve()), "episodes": episodes},
             "seconds": round(time.time() - t0, 1),
@@ -161,7 +189,11 @@ def _chw(feature: dict) -> tuple[int, int, int]:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="lerobot-psg-encode", description=__doc__.split("\n\n")[0])
     p.add_argument("--encoder", required=True, help="psg_world_model checkpoint (folder or Hub repo id)")
-    p.add_argument("--visual_readout", default="cls", help="cls (the latent z) or patches (the ViT tokens)")
+    p.add_argument("--visual_readout", default="cls",
+                   help="cls (the latent z), patches (the ViT tokens) or cls_pixels (z and a frame thumbnail)")
+    p.add_argument("--thumbnail_size", type=int, default=32,
+                   help="with --visual_readout=cls_pixels: the thumbnail's side in pixels (the policy's "
+                        "--policy.thumbnail_size)")
     p.add_argument("--dataset.repo_id", dest="repo_id", required=True)
     p.add_argument("--dataset.root", dest="root", default=None)
     p.add_argument("--dataset.episodes", dest="episodes", default=None, help="e.g. [0,1,2] (default: all)")
@@ -176,7 +208,7 @@ def main(argv=None) -> None:
     try:
         write_encoded_dataset(a.encoder, a.visual_readout, a.repo_id, a.root, a.output_root,
                               a.cameras.split(",") if a.cameras else None, episodes, a.output_repo_id,
-                              a.batch_size, a.overwrite, a.device)
+                              a.batch_size, a.overwrite, a.device, a.thumbnail_size)
     except (ValueError, FileExistsError, FileNotFoundError) as e:
         print(f"lerobot-psg-encode: error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -69,7 +69,7 @@ def encode_frames(policy: PSGJEPAPolicy, table, repo_id: str, batch_size: int = 
         raise ValueError("cached encoder inputs are only valid for a frozen encoder (--policy.freeze_encoder=true)")
     policy.eval()
     return encode_table(policy.model.encoder, READOUT_OUTPUT[cfg.visual_readout], table, cfg.cameras, repo_id,
-                        batch_size, visual_dtype, cfg.device, progress)
+                        batch_size, visual_dtype, cfg.device, progress, cfg.thumbnail_size)
 
 
 _UNREAD_OBSERVATION = "observation.psg_unread"

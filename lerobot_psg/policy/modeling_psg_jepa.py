@@ -258,7 +258,12 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
     def _encoded_visual(self, batch: dict[str, Tensor], keys: list[str]) -> Tensor:
         """(B, 2, F) flattened encoder outputs per camera -> what `PSGJEPA.encode` returns."""
         enc = self.model.encoder
-        shape = (1 + enc.num_patches, enc.vit.embed_dim) if self.model.readout is not None else (enc.latent_dim,)
+        if self.model.readout is not None:
+            shape = (1 + enc.num_patches, enc.vit.embed_dim)
+        elif self.config.visual_readout == "cls_pixels":
+            shape = (enc.latent_dim + self.config.image_channels * self.config.thumbnail_size ** 2,)
+        else:
+            shape = (enc.latent_dim,)
         out = []
         for key in keys:
             x = _tensor(batch[key], key)
@@ -368,6 +373,8 @@ class PSGJEPA(nn.Module):
                 image_mean=tuple(config.image_mean), image_std=tuple(config.image_std),
             ))
             per_frame = self.encoder.latent_dim
+            if config.visual_readout == "cls_pixels":
+                per_frame += config.image_channels * config.thumbnail_size ** 2
             if config.visual_readout == "patches":
                 self.readout = SpatialAttentionPool(config.embed_dim, self.encoder.patch_grid,
                                                     config.readout_queries, config.readout_value_dim)
@@ -405,7 +412,8 @@ class PSGJEPA(nn.Module):
         with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
             # One call per camera: cameras may differ in resolution; the encoder resizes each itself.
             output = READOUT_OUTPUT[self.config.visual_readout]
-            return torch.stack([encoder_outputs(self.encoder, output, x) for x in images], dim=1)
+            return torch.stack([encoder_outputs(self.encoder, output, x, self.config.thumbnail_size) for x in images],
+                               dim=1)
 
     def forward(self, images: list[Tensor], state: Tensor | None = None, env_state: Tensor | None = None,
                 task_ids: Tensor | None = None) -> Tensor:
@@ -565,6 +573,10 @@ def _use_encoded_dataset(config: PSGJEPAConfig, root) -> None:
     if config.visual_readout != meta["visual_readout"]:
         raise PSGConfigError(f"{source} was encoded for --policy.visual_readout={meta['visual_readout']}, not "
                              f"{config.visual_readout}: pass that readout, or re-encode")
+    if config.visual_readout == "cls_pixels" and config.thumbnail_size != meta.get("thumbnail_size"):
+        raise PSGConfigError(f"{source} holds {meta.get('thumbnail_size')}x{meta.get('thumbnail_size')} thumbnails, not "
+                             f"--policy.thumbnail_size={config.thumbnail_size}: pass that size, or re-encode with "
+                             f"lerobot-psg-encode --thumbnail_size={config.thumbnail_size}")
     features = {k: f for k, f in config.input_features.items() if not k.startswith(ENCODED_PREFIX)}
     for key in encoded:
         features[camera_key(key)] = PolicyFeature(type=FeatureType.VISUAL, shape=tuple(meta["cameras"][camera_key(key)]))
