@@ -6,11 +6,18 @@ on the same `--eval_episodes` episodes of aloha_fast (env seeds `--eval_seed` on
 - `act`: stock `lerobot-train --policy.type=act` with LeRobot's defaults, except what this machine forces: the
   ImageNet ResNet-18 weights cannot be downloaded here, so the backbone trains from scratch
   (`--policy.pretrained_backbone_weights=null`), and the images are the dataset's. ACT's learning rate is constant,
-  so it trains until the budget is spent and its last checkpoint saved within the budget is evaluated.
+  so it trains until the budget is spent and its last checkpoint saved within the budget is evaluated. ACT feeds
+  observation.environment_state (the true cube pose) to its transformer whenever its dataset has it, so when the
+  demos recorded it (psg_jepa's `--policy.estimate_env_state=true` learns it as a training label), ACT trains on a
+  copy of the same demos without that feature: `<out>/act_demos/`, made once by LeRobot's
+  `dataset_tools.remove_feature` (videos copied as they are, not re-encoded) and reused while the demos are unchanged.
 - `psg`, `lewm`: the main job's recipe (configs/policy/aloha_transfer_cube_cpu.json: pretrain, encode, train the
   head; the encoder's variant is the method), the whole pipeline inside the same budget.
 - `random`: the same head on a frozen randomly initialized encoder (no pretraining; the head gets the whole budget's
   recipe all the same).
+
+No method gets the true cube pose at eval: aloha_fast reports it only with `--env.include_env_state=true`, which the
+eval here never passes, and a checkpoint whose input_features lack it is never fed it.
 
 Each (method, seed) is one folder under `--out` with `result.json`; a finished run is skipped, so the study goes on
 where it stopped when the same command is rerun. `--report` writes the table and the plot into docs/results.md
@@ -137,8 +144,8 @@ def dataset_features(root: Path) -> dict:
 
 
 def without_privileged_state(flags: list[str], features: dict) -> list[str]:
-    """The preset grounds pretraining on the cube pose too (training only). Demos recorded without it (the ones this
-    comparison needs, see check_demos) ground on the robot state alone."""
+    """The preset grounds pretraining on the cube pose too (a training target, never an input). Demos recorded
+    without it ground on the robot state alone; demos with it keep the preset's state_keys."""
     keys = flag_value(flags, "policy.state_keys")
     if keys is None or ENV_STATE in features:
         return flags
@@ -146,14 +153,61 @@ def without_privileged_state(flags: list[str], features: dict) -> list[str]:
     return with_flags(flags, policy__state_keys=f"[{','.join(kept)}]")
 
 
-def check_demos(root: Path, methods: list[str]) -> None:
-    """ACT feeds observation.environment_state (the true cube pose) to its transformer whenever the dataset has it,
-    and lerobot-eval would then hand it the true pose at every step: a privileged input psg_jepa never gets."""
-    if "act" in methods and ENV_STATE in dataset_features(root):
-        raise SystemExit(
-            f"{root} has {ENV_STATE} (the true cube pose), which ACT would read as an input at training and at eval. "
-            "Compare on demos recorded without it: lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 "
-            "--root=data/tc50_pixels --image_size=72x96 --cameras=top (no --env_state), then --root=data/tc50_pixels")
+def is_true(flags: list[str], name: str) -> bool:
+    return str(flag_value(flags, name)).lower() in ("true", "1", "yes")
+
+
+def check_demos(root: Path, methods: list[str], preset: dict, episodes: int) -> None:
+    """Refuse what would make the comparison unfair or fail hours in: no method may read the true cube pose as an
+    input (ACT gets a copy of the demos without it, see act_demos; psg_jepa may learn it as a label only)."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    if episodes > info["total_episodes"]:
+        raise SystemExit(f"--episodes={episodes} but {root} has {info['total_episodes']} episodes")
+    if any(m != "act" for m in methods):
+        if is_true(preset["train"], "policy.use_env_state"):
+            raise SystemExit(f"the preset's head reads {ENV_STATE} (the true cube pose) as an input "
+                             "(--policy.use_env_state=true): a privileged input that ACT does not get and aloha_fast "
+                             "does not report at eval here. Learn it as a label instead: "
+                             "--policy.estimate_env_state=true")
+        if is_true(preset["train"], "policy.estimate_env_state") and ENV_STATE not in info["features"]:
+            raise SystemExit(f"the preset's --policy.estimate_env_state=true learns {ENV_STATE} from the demos, and "
+                             f"{root} has none: record them with it (lerobot-psg-record ... --env_state)")
+
+
+def source_files(root: Path) -> dict:
+    """What identifies a dataset's contents: every file's size and modification time."""
+    return {str(p.relative_to(root)): [p.stat().st_size, p.stat().st_mtime_ns]
+            for d in ("meta", "data", "videos", "images") for p in sorted((root / d).rglob("*")) if p.is_file()}
+
+
+def act_demos(root: Path, out: Path) -> Path:
+    """The demos as ACT trains on them: `root` itself, or when it has ENV_STATE a copy without it, `out/act_demos`,
+    made by LeRobot's own remove_feature (every episode and frame as they are; videos copied byte for byte, image
+    frames re-embedded as the same PNG bytes; stats.json without the feature). The copy is built in a temporary
+    folder, stamped and then renamed, so a killed build is never reused; a copy is reused only while its stamp
+    matches the demos' files."""
+    if ENV_STATE not in dataset_features(root):
+        return root
+    import shutil
+
+    view, partial = out / "act_demos", out / "act_demos.partial"
+    stamp = {"source": str(root), "removed": [ENV_STATE], "files": source_files(root)}
+    marker = view / "act_demos.json"
+    if marker.is_file() and json.loads(marker.read_text()) == stamp:
+        return view
+    from lerobot.datasets.dataset_tools import remove_feature
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    print(f"[policy_vs_act] ACT's demos: {root} without {ENV_STATE} -> {view}", flush=True)
+    if partial.exists():
+        shutil.rmtree(partial)
+    out.mkdir(parents=True, exist_ok=True)
+    remove_feature(LeRobotDataset(REPO_ID, root=root), ENV_STATE, output_dir=partial, repo_id=REPO_ID)
+    (partial / marker.name).write_text(json.dumps(stamp))
+    if view.exists():
+        shutil.rmtree(view)
+    partial.rename(view)
+    return view
 
 
 def act_budget_s(a, seed: int) -> float:
@@ -194,15 +248,18 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
 def run_act(a, seed: int, run_dir: Path) -> dict:
     episodes = f"--dataset.episodes=[{','.join(map(str, range(a.episodes)))}]"
     out = run_dir / "act"
-    cmd = [BIN / "lerobot-train", "--policy.type=act", f"--dataset.repo_id={REPO_ID}", f"--dataset.root={a.root}",
+    demos = act_demos(a.root, a.out)
+    cmd = [BIN / "lerobot-train", "--policy.type=act", f"--dataset.repo_id={REPO_ID}", f"--dataset.root={demos}",
            episodes, "--policy.pretrained_backbone_weights=null", "--policy.device=cpu", "--policy.push_to_hub=false",
            "--wandb.enable=false", f"--seed={seed}", "--steps=1000000", f"--save_freq={a.act_save_freq}",
            "--log_freq=50", f"--num_workers={a.act_workers}", f"--output_dir={out}"]
     budget = act_budget_s(a, seed)
     seconds = run_logged(cmd, run_dir / "train.log", timeout=budget)
     ckpt = last_complete_checkpoint(out)
+    if ENV_STATE in json.loads((ckpt / "config.json").read_text())["input_features"]:
+        raise SystemExit(f"{ckpt} reads {ENV_STATE} as an input; ACT must train on demos without it")
     return {"checkpoint": str(ckpt), "seconds": {"train": seconds}, "act_steps": int(ckpt.parent.name),
-            "budget_s": round(budget, 1)}
+            "budget_s": round(budget, 1), "act_root": str(demos), "env_state_removed": demos != a.root}
 
 
 def one_run(a, method: str, seed: int, preset: dict) -> dict:
@@ -263,12 +320,17 @@ def report(a) -> None:
     plot = REPO / "docs" / "policy_vs_act.png"
     fig.savefig(plot, dpi=120)
     commit = git_commit()
+    removed = [r["act_root"] for r in rows if r["method"] == "act" and r.get("env_state_removed")]
+    env_state = (f"The demos have observation.environment_state (the true cube pose; psg_jepa may learn it as a "
+                 f"training label), which ACT would read as an input: ACT trains on a copy of them without it "
+                 f"(`{removed[0]}`). No method gets it at eval." if removed else
+                 "The demos have no observation.environment_state, which ACT would read as an input.")
     body = "\n".join([
         f"Generated by `python benchmarks/policy_vs_act.py --report` on {time.strftime('%Y-%m-%d')} (commit {commit}) "
         f"from {len(rows)} finished runs under `{a.out}`: {rows[0]['episodes']} demos, a "
         f"{budget} training budget for ACT (by default the psg run's whole pipeline time of the same seed: "
         f"pretrain + encode + train), `lerobot-eval` on {rows[0]['eval_episodes']} aloha_fast episodes (seeds from "
-        "1000). The demos have no observation.environment_state, which ACT would read as an input.", "", *lines, "", "![policy vs ACT](policy_vs_act.png)"])
+        f"1000). {env_state}", "", *lines, "", "![policy vs ACT](policy_vs_act.png)"])
     write_section(SECTION, "psg_jepa vs ACT at equal budget", body)
     print("\n".join(lines))
 
@@ -299,8 +361,11 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
     a.root, a.out = a.root.resolve(), a.out.resolve()
-    check_demos(a.root, a.methods.split(","))
-    for seed in (int(s) for s in a.seeds.split(",")):
+    check_demos(a.root, a.methods.split(","), preset, a.episodes)
+    seeds = [int(s) for s in a.seeds.split(",")]
+    if "act" in a.methods.split(",") and any(not (a.out / f"act_s{s}" / "result.json").is_file() for s in seeds):
+        act_demos(a.root, a.out)  # up front: a problem with ACT's copy shows before the psg runs' hours
+    for seed in seeds:
         for method in a.methods.split(","):
             one_run(a, method, seed, preset)
     report(a)

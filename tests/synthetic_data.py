@@ -50,9 +50,10 @@ def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, 
                            repo_id: str = "local/synthetic_arm", seed: int = 0, camera: str = "top",
                            with_state: bool = True, use_videos: bool = False,
                            tasks: tuple[str, ...] = ("move the arm",), extra_cameras: tuple[str, ...] = (),
-                           demo=random_servo_demo, robot_type: str = "synthetic_arm"):
+                           demo=random_servo_demo, robot_type: str = "synthetic_arm", env_state: bool = False):
     """Episode i gets task tasks[i % len(tasks)] (a multi-task dataset when several are given) and the motion
-    `demo(rng, length)`. Each extra camera sees the same arm mirrored left-right (another view of the same scene)."""
+    `demo(rng, length)`. Each extra camera sees the same arm mirrored left-right (another view of the same scene).
+    `env_state`: also record observation.environment_state, the arm tip's (x, y) (a stand-in for an object pose)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     h, w = hw
@@ -66,6 +67,8 @@ def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, 
     if with_state:
         features["observation.state"] = {"dtype": "float32", "shape": (2,), "names": ["q1", "q2"]}
         features["observation.ee_pos"] = {"dtype": "float32", "shape": (2,), "names": ["x", "y"]}
+    if env_state:
+        features["observation.environment_state"] = {"dtype": "float32", "shape": (2,), "names": ["x", "y"]}
     ds = LeRobotDataset.create(repo_id=repo_id, fps=10, features=features, root=root, robot_type=robot_type,
                                use_videos=use_videos)
     rng = np.random.default_rng(seed)
@@ -76,11 +79,13 @@ def make_synthetic_dataset(root: Path, num_episodes: int = 4, length: int = 40, 
                      "task": tasks[episode % len(tasks)]}
             for cam in extra_cameras:
                 frame[f"observation.images.{cam}"] = np.ascontiguousarray(image[:, ::-1])
+            tip = np.array([np.cos(q[0]) * 0.6 + np.cos(q.sum()) * 0.4, np.sin(q[0]) * 0.6 + np.sin(q.sum()) * 0.4],
+                           dtype=np.float32)
             if with_state:
                 frame["observation.state"] = q.astype(np.float32)
-                frame["observation.ee_pos"] = np.array(
-                    [np.cos(q[0]) * 0.6 + np.cos(q.sum()) * 0.4, np.sin(q[0]) * 0.6 + np.sin(q.sum()) * 0.4],
-                    dtype=np.float32)
+                frame["observation.ee_pos"] = tip
+            if env_state:
+                frame["observation.environment_state"] = tip
             ds.add_frame(frame)
         ds.save_episode()
     ds.finalize()

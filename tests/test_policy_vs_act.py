@@ -1,0 +1,188 @@
+"""benchmarks/policy_vs_act.py: demos that recorded observation.environment_state (the true object pose, a training
+label for psg_jepa) reach ACT as LeRobot's own copy without it: the same episodes, frames, actions and images, an ACT
+built on it has no env-state input and ignores one handed to it; the copy is made once, reused only when complete
+and current. Also the checks on the demos, the state keys of pretraining and the report's sentence."""
+
+import filecmp
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from synthetic_data import make_synthetic_dataset
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+import policy_vs_act as pva  # noqa: E402
+
+ENV_STATE = pva.ENV_STATE
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["images", "video"])
+def demos(request, tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("demos") / "env_state_demos"
+    make_synthetic_dataset(root, num_episodes=3, length=12, repo_id=pva.REPO_ID, env_state=True,
+                           use_videos=request.param)
+    return root
+
+
+def frames(root: Path) -> pd.DataFrame:
+    return pd.concat([pd.read_parquet(p) for p in sorted((root / "data").glob("*/*.parquet"))], ignore_index=True)
+
+
+def test_act_view_is_the_same_demos_without_the_env_state(demos, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    view = pva.act_demos(demos, tmp_path)
+    assert view == tmp_path / "act_demos" and not (tmp_path / "act_demos.partial").exists()
+    src_info, info = (json.loads((r / "meta" / "info.json").read_text()) for r in (demos, view))
+    assert ENV_STATE in src_info["features"] and ENV_STATE not in info["features"]
+    assert info["features"] == {k: v for k, v in src_info["features"].items() if k != ENV_STATE}
+    assert (info["total_episodes"], info["total_frames"]) == (src_info["total_episodes"], src_info["total_frames"])
+    assert ENV_STATE not in json.loads((view / "meta" / "stats.json").read_text())
+
+    src, new = frames(demos), frames(view)
+    assert ENV_STATE in src.columns and ENV_STATE not in new.columns
+    assert list(new.columns) == [c for c in src.columns if c != ENV_STATE]
+    for col in ("episode_index", "frame_index", "index", "timestamp", "task_index", "action", "observation.state"):
+        np.testing.assert_array_equal(np.stack(new[col]), np.stack(src[col]), err_msg=col)
+    camera = "observation.images.top"
+    if src_info["features"][camera]["dtype"] == "video":  # copied, not re-encoded
+        (video,) = sorted((demos / "videos").rglob("*.mp4"))
+        assert filecmp.cmp(video, view / video.relative_to(demos), shallow=False)
+    else:  # the same encoded frames
+        assert [im["bytes"] for im in new[camera]] == [im["bytes"] for im in src[camera]]
+
+    # As ACT's lerobot-train reads it: an episode subset, decoded images equal to the demos'
+    subset = [0, 2]
+    a, b = (LeRobotDataset(pva.REPO_ID, root=r, episodes=subset) for r in (demos, view))
+    assert len(a) == len(b) == 24 and ENV_STATE not in b[0]
+    for i in (0, 13, 23):
+        assert b[i]["episode_index"] == a[i]["episode_index"] and b[i]["frame_index"] == a[i]["frame_index"]
+        torch.testing.assert_close(b[i][camera], a[i][camera])
+        torch.testing.assert_close(b[i]["action"], a[i]["action"])
+
+
+def test_act_on_the_view_neither_has_nor_reads_the_env_state(demos, tmp_path):
+    """lerobot-train builds ACT's inputs from the dataset's features; at eval its preprocessor passes extra keys
+    through and its model reads the env state only when its config has it as an input feature."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    view = pva.act_demos(demos, tmp_path)
+    torch.manual_seed(0)
+    on_demos = make_policy(ACTConfig(pretrained_backbone_weights=None, device="cpu"),
+                           ds_meta=LeRobotDataset(pva.REPO_ID, root=demos).meta)
+    assert on_demos.config.env_state_feature is not None  # why ACT needs the copy
+    ds = LeRobotDataset(pva.REPO_ID, root=view)
+    cfg = ACTConfig(pretrained_backbone_weights=None, device="cpu")
+    policy = make_policy(cfg, ds_meta=ds.meta).eval()
+    assert cfg.env_state_feature is None and ENV_STATE not in cfg.input_features
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    frame = LeRobotDataset(pva.REPO_ID, root=demos)[5]
+    frame = {k: v for k, v in frame.items() if k.startswith("observation.")}
+    assert ENV_STATE in frame
+    actions = []
+    for obs in (frame, {k: v for k, v in frame.items() if k != ENV_STATE}):
+        policy.reset()
+        with torch.no_grad():
+            actions.append(policy.select_action(pre(dict(obs))))
+    torch.testing.assert_close(actions[0], actions[1])
+
+
+def test_a_complete_copy_is_reused_and_a_partial_one_is_not(demos, tmp_path, monkeypatch):
+    import lerobot.datasets.dataset_tools as tools
+
+    real = tools.remove_feature
+    view = pva.act_demos(demos, tmp_path)
+    marker = view / "act_demos.json"
+    built = marker.stat().st_mtime_ns
+
+    def refuse(*a, **k):
+        raise AssertionError("rebuilt a complete, current copy")
+
+    monkeypatch.setattr(tools, "remove_feature", refuse)
+    assert pva.act_demos(demos, tmp_path) == view and marker.stat().st_mtime_ns == built
+
+    calls = []
+
+    def counted(*a, **k):
+        calls.append(k["output_dir"])
+        return real(*a, **k)
+
+    monkeypatch.setattr(tools, "remove_feature", counted)
+    # a copy without its stamp (written last, before the rename): e.g. one that lost files
+    next((view / "data").rglob("*.parquet")).unlink()
+    marker.unlink()
+    assert pva.act_demos(demos, tmp_path) == view and len(calls) == 1
+    assert marker.is_file() and len(frames(view)) == len(frames(demos))
+
+    # a build killed half-way leaves only the temporary folder, which the next build replaces
+    def killed(*a, **k):
+        real(*a, **k)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tools, "remove_feature", killed)
+    import shutil
+
+    shutil.rmtree(view)
+    with pytest.raises(KeyboardInterrupt):
+        pva.act_demos(demos, tmp_path)
+    assert not view.exists() and (tmp_path / "act_demos.partial").exists()
+    monkeypatch.setattr(tools, "remove_feature", counted)
+    assert pva.act_demos(demos, tmp_path) == view and len(calls) == 2
+    assert not (tmp_path / "act_demos.partial").exists() and marker.is_file()
+
+    # a copy of demos that changed since (another file, same path) is made again
+    stamp = json.loads(marker.read_text())
+    stamp["files"]["meta/info.json"][1] -= 1
+    marker.write_text(json.dumps(stamp))
+    assert pva.act_demos(demos, tmp_path) == view and len(calls) == 3
+
+
+def test_demos_without_env_state_are_acts_as_they_are(synthetic_dataset_no_state, tmp_path):
+    assert pva.act_demos(synthetic_dataset_no_state, tmp_path) == synthetic_dataset_no_state
+    assert not (tmp_path / "act_demos").exists()
+
+
+def test_check_demos_and_pretraining_state_keys(demos, synthetic_dataset_no_state):
+    preset = {"train": ["--policy.estimate_env_state=true"]}
+    pva.check_demos(demos, ["psg", "act"], preset, episodes=3)  # the label only: allowed, ACT gets the copy
+    with pytest.raises(SystemExit, match="has 3 episodes"):
+        pva.check_demos(demos, ["act"], preset, episodes=4)
+    with pytest.raises(SystemExit, match="use_env_state"):
+        pva.check_demos(demos, ["psg"], {"train": ["--policy.use_env_state=true"]}, episodes=3)
+    with pytest.raises(SystemExit, match="has none"):
+        pva.check_demos(synthetic_dataset_no_state, ["psg"], preset, episodes=2)
+    pva.check_demos(synthetic_dataset_no_state, ["act"], preset, episodes=2)
+
+    flags = ["--steps=10", f"--policy.state_keys=[observation.state,{ENV_STATE}]"]
+    assert pva.without_privileged_state(flags, pva.dataset_features(demos)) == flags
+    assert pva.without_privileged_state(flags, pva.dataset_features(synthetic_dataset_no_state)) == \
+        ["--steps=10", "--policy.state_keys=[observation.state]"]
+
+
+def test_report_says_act_trains_on_the_copy(tmp_path, monkeypatch):
+    written = {}
+    monkeypatch.setattr(pva, "REPO", tmp_path)
+    monkeypatch.setattr(pva, "write_section", lambda name, heading, body: written.update(body=body))
+    (tmp_path / "docs").mkdir()
+    common = dict(seed=0, success_rate=0.5, avg_max_reward=2.0, train_seconds=60, eval_seconds=30, params=10**6,
+                  trainable_params=10**6, episodes=3, eval_episodes=2)
+    runs = {"psg": dict(budget_min=None), "act": dict(budget_min=1.0, act_root="/x/act_demos", env_state_removed=True)}
+    for method, extra in runs.items():
+        (tmp_path / "runs" / f"{method}_s0").mkdir(parents=True)
+        (tmp_path / "runs" / f"{method}_s0" / "result.json").write_text(json.dumps(dict(method=method, **common,
+                                                                                        **extra)))
+    pva.report(type("A", (), {"out": tmp_path / "runs"})())
+    assert "ACT trains on a copy of them without it (`/x/act_demos`)" in written["body"]
+    runs["act"].update(env_state_removed=False)
+    (tmp_path / "runs" / "act_s0" / "result.json").write_text(json.dumps(dict(method="act", **common, **runs["act"])))
+    pva.report(type("A", (), {"out": tmp_path / "runs"})())
+    assert "The demos have no observation.environment_state" in written["body"]
