@@ -43,6 +43,8 @@ import numpy as np
 from aloha_eval import lerobot_eval_aloha_fast
 from results_section import git_commit, write_section
 
+from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
+
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 REPO_ID = "local/aloha_transfer_cube"
@@ -235,13 +237,14 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
                                         *common, f"--output_dir={wm}"], run_dir / "pretrain.log")
         encoder = wm / "checkpoints" / "last" / "pretrained_model"
     encoded = run_dir / "data_encoded"
-    readout = preset.get("encode", {}).get("visual_readout", "cls")
-    times["encode"] = run_logged([BIN / "lerobot-psg-encode", f"--encoder={encoder}", f"--visual_readout={readout}",
+    encode_flags, readout_flags = readout_flags_of(preset.get("encode", {"visual_readout": "cls"}))
+    times["encode"] = run_logged([BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags,
                                   *data, f"--output_root={encoded}", "--overwrite"], run_dir / "encode.log")
     head = run_dir / "policy"
     times["train"] = run_logged([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}",
                                  f"--dataset.repo_id={REPO_ID}_encoded", f"--dataset.root={encoded}",
-                                 *preset["train"], *common, f"--output_dir={head}"], run_dir / "train.log")
+                                 *preset["train"], *readout_flags, *common, f"--output_dir={head}"],
+                                run_dir / "train.log")
     return {"checkpoint": str(head / "checkpoints" / "last" / "pretrained_model"), "seconds": times}
 
 

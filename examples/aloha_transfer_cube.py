@@ -32,6 +32,8 @@ import sys
 import time
 from pathlib import Path
 
+from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
+
 REPO = Path(__file__).resolve().parent.parent
 # The console scripts of this environment (where the plugin is installed); PSG_BIN points elsewhere, e.g. at the
 # bin/ of a `pip install --target` folder (examples/gpu_check.sh).
@@ -148,19 +150,23 @@ def main() -> None:
         train_stage([BIN / "lerobot-train", "--policy.type=psg_world_model", *dataset, *flags, *common],
                     encoder, int(_flag(flags, "steps")), out / "pretrain.log", timings, "pretrain")
 
-    train_data = dataset
+    train_data, readout_flags = dataset, []
     if "encode" in preset:  # a frozen encoder: encode every frame once, train the head on those outputs
         encoded = out / "data_encoded"
-        readout = preset["encode"]["visual_readout"]
+        # The preset's encode section is the one home of the readout: the head is trained with the same.
+        encode_flags, readout_flags = readout_flags_of(preset["encode"])
         if not (encoded / "meta" / "psg_encoded.json").is_file():
-            run([BIN / "lerobot-psg-encode", f"--encoder={encoder}", f"--visual_readout={readout}", *dataset,
-                 f"--output_root={encoded}", "--overwrite", f"--device={device}"], out / "encode.log", timings,
-                "encode")
+            run([BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags, *dataset, f"--output_root={encoded}", "--overwrite", f"--device={device}"], out / "encode.log",
+                timings, "encode")
         train_data = [f"--dataset.repo_id=local/{preset['env']}_encoded", f"--dataset.root={encoded}"]
 
     policy_dir = out / "policy"
     ckpt = policy_dir / "checkpoints" / "last" / "pretrained_model"
     flags = override(preset["train"], "steps", a.train_steps)
+    stated = [f for f in flags if f.startswith(("--policy.visual_readout=", "--policy.thumbnail_size="))]
+    if stated:
+        raise SystemExit(f"{a.config}: {stated} in 'train' repeats the 'encode' section; state the readout there only")
+    flags = [*flags, *readout_flags]
     train_stage([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
                  *flags, *common], policy_dir, int(_flag(flags, "steps")), out / "train.log", timings, "train")
 

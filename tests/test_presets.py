@@ -8,6 +8,7 @@ import draccus
 import pytest
 
 from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+from lerobot_psg.policy.encoded_dataset import readout_flags
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
 from lerobot_psg.world_model.config import variant_names
 
@@ -24,7 +25,8 @@ def test_preset_flags_parse_into_the_configs(preset):
     assert {"env", "record", "pretrain", "train", "eval", "device"} <= set(p), preset.name
     world_model = draccus.parse(config_class=PSGWorldModelConfig, args=policy_flags(p["pretrain"]))
     assert world_model.variant in variant_names()
-    policy = draccus.parse(config_class=PSGJEPAConfig, args=policy_flags(p["train"]))
+    train = p["train"] + (readout_flags(p["encode"])[1] if "encode" in p else [])  # as the example passes them
+    policy = draccus.parse(config_class=PSGJEPAConfig, args=policy_flags(train))
     if policy.estimate_env_state:  # the pose is a training label: the demos must record it
         assert p["record"].get("env_state"), f"{preset.name} estimates the env state but records none"
     for flag in p["train"] + p["pretrain"]:

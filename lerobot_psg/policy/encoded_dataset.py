@@ -99,6 +99,18 @@ def encode_table(encoder, output: str, table, cameras: list[str], repo_id: str, 
     return torch.stack(per_camera, dim=1)
 
 
+def readout_flags(encode: dict) -> tuple[list[str], list[str]]:
+    """A pipeline preset's "encode" section (configs/policy/*.json: {"visual_readout": ..., ["thumbnail_size": N]})
+    -> (the lerobot-psg-encode flags, the lerobot-train --policy flags that train a head on that encoding). The
+    section is the one place a preset states its readout."""
+    readout = encode["visual_readout"]
+    encode_args, policy_args = [f"--visual_readout={readout}"], [f"--policy.visual_readout={readout}"]
+    if "thumbnail_size" in encode:
+        encode_args.append(f"--thumbnail_size={encode['thumbnail_size']}")
+        policy_args.append(f"--policy.thumbnail_size={encode['thumbnail_size']}")
+    return encode_args, policy_args
+
+
 def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, root: str | Path, output_root: Path,
                           cameras: list[str] | None = None, episodes: list[int] | None = None,
                           output_repo_id: str | None = None, batch_size: int = 128, overwrite: bool = False,
