@@ -11,6 +11,8 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
 - `codec`: the same episodes of a recorded dataset rendered again live (the recording's seeds) and decoded from its
   video, through an `estimate_env_state` policy: the estimate's error on each. The demos are stored as lossy video
   while the env renders pristine frames, so a gap here is a train / eval mismatch of the frames themselves.
+- `heldout`: an `estimate_env_state` policy's estimate on the stored frames of demos it never trained on (a lossless
+  recording's frames are exactly the env's renders): what the estimator generalizes to, without the closed loop.
 - `probe`: an MLP from a frozen encoder's latent (one camera, the current frame) to the cube's (x, y), fit on the
   frames of some demos and tested on others; RMS error in cm over every test frame and over the test frames before
   the grasp (the cube's (x, y) is still within 5 mm of where it started: the reach, the grasp and the lift, before
@@ -129,6 +131,47 @@ def run_estimate(a) -> list[dict]:
     return [row]
 
 
+@torch.no_grad()
+def estimate_xy(policy, frames: torch.Tensor, gap: int, mean, std) -> torch.Tensor:
+    """An estimate policy's cube (x, y) in metres for one episode's (T, C, H, W) frames in [0, 1], each paired with
+    the frame `gap` steps earlier (clamped at the start), as the policy pairs them."""
+    t = torch.arange(len(frames))
+    pair = torch.stack([frames[(t - gap).clamp_min(0)], frames[t]], dim=1)
+    visual = policy.model._visual_features(policy.model.encode([pair]))
+    return policy.model.env_state_estimator(visual)[:, :2] * std + mean
+
+
+def run_heldout(a) -> list[dict]:
+    """The estimate on a dataset's stored frames (demos the policy never trained on), per episode and overall: what
+    the estimator generalizes to, without the closed loop's drift. On a lossless recording the frames are exactly
+    what the env renders."""
+    from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
+
+    ckpt, policy, pre, _ = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
+                                       "train one with --policy.estimate_env_state=true")
+    mean, std = env_state_xy_stats(pre)
+    camera = policy.config.cameras[0]
+    table = load_frame_table(DatasetArgs(repo_id=REPO_ID, root=a.root,
+                                         episodes=episodes(a.episodes) if a.episodes else None))
+    table = dataclasses.replace(table, camera_key=camera)
+    frames = torch.cat(list(iterate_images(table, REPO_ID, batch_size=256)))
+    frames = frames.float() / 255 if frames.dtype == torch.uint8 else frames.float()
+    xy = torch.as_tensor(table.column(ENV_STATE)[:, :2], dtype=torch.float32)
+    ep = np.asarray(table.episode)
+    all_err, pre_err = [], []
+    for e in np.unique(ep):
+        idx = np.flatnonzero(ep == e)
+        err = (estimate_xy(policy, frames[idx], policy.config.frame_gap, mean, std) - xy[idx]).norm(dim=1) * 100
+        all_err.append(err)
+        pre_err.append(err[(xy[idx] - xy[idx[0]]).norm(dim=1) < 0.005])
+    row = {"measurement": "heldout", "checkpoint": str(ckpt), "root": a.root, "episodes": a.episodes,
+           "rms_cm_all": rms(torch.cat(all_err)), "rms_cm_pre_grasp": rms(torch.cat(pre_err)),
+           "per_episode_pre_grasp": [rms(x) for x in pre_err]}
+    print(f"the estimate on {len(pre_err)} stored episodes of {a.root}: {row['rms_cm_pre_grasp']} cm RMS before the "
+          f"grasp, {row['rms_cm_all']} cm over all frames", flush=True)
+    return [row]
+
+
 def run_codec(a) -> list[dict]:
     from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
     from lerobot_psg.recording_meta import read_recording_meta
@@ -153,12 +196,8 @@ def run_codec(a) -> list[dict]:
     ep = np.asarray(table.episode)
     gap = policy.config.frame_gap
 
-    @torch.no_grad()
-    def estimate(frames: torch.Tensor) -> torch.Tensor:  # (T, C, H, W) in [0, 1] -> (T, 2) metres
-        t = torch.arange(len(frames))
-        pair = torch.stack([frames[(t - gap).clamp_min(0)], frames[t]], dim=1)
-        visual = policy.model._visual_features(policy.model.encode([pair]))
-        return policy.model.env_state_estimator(visual)[:, :2] * std + mean
+    def estimate(frames: torch.Tensor) -> torch.Tensor:
+        return estimate_xy(policy, frames, gap, mean, std)
 
     rows = []
     for e in eps:
@@ -273,6 +312,10 @@ def main() -> None:
     c.add_argument("--checkpoint", required=True)
     c.add_argument("--root", default="data/tc200")
     c.add_argument("--episodes", default="160-163")
+    h = sub.add_parser("heldout", help="an estimate policy's error on a dataset's stored frames, no rendering")
+    h.add_argument("--checkpoint", required=True)
+    h.add_argument("--root", required=True)
+    h.add_argument("--episodes", default=None, help="e.g. 160-199 (default: all)")
     q = sub.add_parser("probe", help="RMS error of an MLP from frozen latents to the cube's (x, y)")
     q.add_argument("--encoders", required=True,
                    help="name=spec,... with lerobot-psg-probe's specs: a checkpoint, random:<size>, pixels:<side>")
@@ -289,7 +332,7 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     rows = {"bias": run_bias, "estimate": run_estimate, "probe": run_probe, "plot": run_plot,
-            "codec": run_codec}[a.measurement](a)
+            "codec": run_codec, "heldout": run_heldout}[a.measurement](a)
     a.results.parent.mkdir(parents=True, exist_ok=True)
     with open(a.results, "a") as f:
         for row in rows:
