@@ -13,6 +13,8 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
   while the env renders pristine frames, so a gap here is a train / eval mismatch of the frames themselves.
 - `heldout`: an `estimate_env_state` policy's estimate on the stored frames of demos it never trained on (a lossless
   recording's frames are exactly the env's renders): what the estimator generalizes to, without the closed loop.
+- `reset`: the estimate on the first frame of env seeds alone (the arm at home): what the policy knows of the cube
+  before the arm moves.
 - `probe`: an MLP from a frozen encoder's latent (one camera, the current frame) to the cube's (x, y), fit on the
   frames of some demos and tested on others; RMS error in cm over every test frame and over the test frames before
   the grasp (the cube's (x, y) is still within 5 mm of where it started: the reach, the grasp and the lift, before
@@ -172,6 +174,30 @@ def run_heldout(a) -> list[dict]:
     return [row]
 
 
+def run_reset(a) -> list[dict]:
+    """The estimate on each env seed's first frame (the arm at home, the cube where it spawned), alone: what the
+    policy knows of the cube before the arm moves, when nothing but the cube itself can say where it is."""
+    from lerobot_psg.sim.aloha import FastAlohaEnv
+
+    ckpt, policy, pre, _ = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
+                                       "train one with --policy.estimate_env_state=true")
+    mean, std = env_state_xy_stats(pre)
+    camera = policy.config.cameras[0]
+    env = FastAlohaEnv("transfer_cube", cameras=(camera.split(".")[-1],), image_size=(72, 96), include_env_state=True)
+    rows = []
+    for name, seeds in (("seeds", a.seeds), ("eval_seeds", a.eval_seeds)):
+        errs = []
+        for seed in episodes(seeds):
+            obs, _ = env.reset(seed=seed)
+            frame = torch.as_tensor(obs["pixels"][camera.split(".")[-1]].copy()).permute(2, 0, 1).float()[None] / 255
+            true = torch.as_tensor(obs["environment_state"][:2], dtype=torch.float32)
+            errs.append(float((estimate_xy(policy, frame, policy.config.frame_gap, mean, std)[0] - true).norm()) * 100)
+        rows.append({"measurement": "reset", "checkpoint": str(ckpt), "seeds": seeds, "which": name,
+                     "rms_cm": rms(torch.tensor(errs)), "per_seed_cm": [round(e, 2) for e in errs]})
+        print(f"the estimate on the first frame of env seeds {seeds}: {rows[-1]['rms_cm']} cm RMS", flush=True)
+    return rows
+
+
 def run_codec(a) -> list[dict]:
     from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
     from lerobot_psg.recording_meta import read_recording_meta
@@ -316,6 +342,10 @@ def main() -> None:
     h.add_argument("--checkpoint", required=True)
     h.add_argument("--root", required=True)
     h.add_argument("--episodes", default=None, help="e.g. 160-199 (default: all)")
+    r = sub.add_parser("reset", help="an estimate policy's error on the first frame of env seeds (arm at home)")
+    r.add_argument("--checkpoint", required=True)
+    r.add_argument("--seeds", default="0-19", help="e.g. the policy's own demo seeds")
+    r.add_argument("--eval_seeds", default="1000-1019")
     q = sub.add_parser("probe", help="RMS error of an MLP from frozen latents to the cube's (x, y)")
     q.add_argument("--encoders", required=True,
                    help="name=spec,... with lerobot-psg-probe's specs: a checkpoint, random:<size>, pixels:<side>")
@@ -332,7 +362,7 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     rows = {"bias": run_bias, "estimate": run_estimate, "probe": run_probe, "plot": run_plot,
-            "codec": run_codec, "heldout": run_heldout}[a.measurement](a)
+            "codec": run_codec, "heldout": run_heldout, "reset": run_reset}[a.measurement](a)
     a.results.parent.mkdir(parents=True, exist_ok=True)
     with open(a.results, "a") as f:
         for row in rows:
