@@ -164,7 +164,7 @@ def main() -> None:
     ckpt = policy_dir / "checkpoints" / "last" / "pretrained_model"
     flags = override(preset["train"], "steps", a.train_steps)
     stated = [f for f in flags if f.startswith(("--policy.visual_readout=", "--policy.thumbnail_size="))]
-    if stated:
+    if stated and "encode" in preset:
         raise SystemExit(f"{a.config}: {stated} in 'train' repeats the 'encode' section; state the readout there only")
     flags = [*flags, *readout_flags]
     train_stage([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
