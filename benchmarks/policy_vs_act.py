@@ -23,7 +23,11 @@ Each (method, seed) is one folder under `--out` with `result.json`; a finished r
 where it stopped when the same command is rerun. `--report` writes the table and the plot into docs/results.md
 (between the policy_vs_act markers) from whatever runs are finished. Time it on an otherwise idle machine.
 
-    OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_vs_act.py --root data/tc200 --seeds 0,1,2
+The demos are recorded as the main job records them (its preset's `record`: lossless frames with the cube pose):
+
+    lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 --root=data/tc50_lossless --image_size=72x96 \
+        --cameras=top --env_state --video=false
+    OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_vs_act.py --root data/tc50_lossless --seeds 0,1,2
     python benchmarks/policy_vs_act.py --report
 """
 
@@ -340,7 +344,7 @@ def report(a) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--root", type=Path, default=Path("data/tc200"))
+    p.add_argument("--root", type=Path, default=Path("data/tc50_lossless"))
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--image_hw", default="72x96", help="the dataset's (and eval's) image size, HxW")
     p.add_argument("--methods", default=",".join(METHODS))
