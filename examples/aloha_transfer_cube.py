@@ -8,12 +8,13 @@
 
 and print the success rate. Every command is printed before it runs, so each stage can be rerun by hand.
 
-    python examples/aloha_transfer_cube.py                     # the CPU main job (2 cores, about an hour)
+    python examples/aloha_transfer_cube.py                     # the CPU main job (2 cores, 42 min idle)
     python examples/aloha_transfer_cube.py --config gpu        # full size, one GPU
     python examples/aloha_transfer_cube.py --out runs/tc --train_steps 300 --eval_episodes 2   # a quicker look
 
 The presets live in configs/policy/aloha_transfer_cube_{cpu,gpu}.json (CLI flags per stage); `--config` also takes a
-preset file, e.g. configs/policy/aloha_insertion_cpu.json (the same recipe on ALOHA insertion). Stages whose output
+preset file, e.g. configs/policy/aloha_insertion_cpu.json (the same recipe on ALOHA insertion). A preset's "encode"
+section names the readout once (and the thumbnail size for "cls_pixels"); the head is trained with the same. Stages whose output
 already exists are skipped, so an interrupted run resumes where it stopped. `--stock_eval` also evaluates the same
 checkpoint on LeRobot's stock `--env.type=aloha` (480x640, shadows: slower, and visually unlike the fast env).
 A training stage killed mid-way (a session limit, Ctrl-C) resumes from its last checkpoint with LeRobot's
