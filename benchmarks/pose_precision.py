@@ -101,15 +101,37 @@ def env_state_xy_stats(pre) -> tuple[torch.Tensor, torch.Tensor]:
     return tuple(torch.as_tensor(normalizer.stats[ENV_STATE][k], dtype=torch.float32)[:2] for k in ("mean", "std"))
 
 
+def load_estimate_policy(checkpoint: str):
+    """`load_policy` for an estimate_env_state policy, plus the (mean, std) its cube (x, y) estimate is scaled by."""
+    ckpt, policy, pre, post = load_policy(checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
+                                          "train one with --policy.estimate_env_state=true")
+    return (ckpt, policy, pre, post, *env_state_xy_stats(pre))
+
+
+def before_grasp(xy: torch.Tensor) -> torch.Tensor:
+    """(T, 2) cube (x, y) of one episode -> (T,) True while it is within 5 mm of where it started."""
+    return (xy - xy[0]).norm(dim=1) < 0.005
+
+
+def stored_frames(root: str, eps: list[int] | None, camera: str):
+    """A recorded dataset's frames of `camera` as floats in [0, 1] (N, C, H, W), the cube's (x, y) (N, 2) and each
+    frame's episode (N,), in dataset order."""
+    from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
+
+    table = dataclasses.replace(load_frame_table(DatasetArgs(repo_id=REPO_ID, root=root, episodes=eps)),
+                                camera_key=camera)
+    frames = torch.cat(list(iterate_images(table, REPO_ID, batch_size=256)))
+    frames = frames.float() / 255 if frames.dtype == torch.uint8 else frames.float()
+    return frames, torch.as_tensor(table.column(ENV_STATE)[:, :2], dtype=torch.float32), np.asarray(table.episode)
+
+
 def rms(err: torch.Tensor) -> float:
     return round(float(err.pow(2).mean().sqrt()), 2)
 
 
 def run_estimate(a) -> list[dict]:
     """The estimate the head reads, against the true cube pose, in the eval loop itself."""
-    ckpt, policy, pre, post = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
-                                          "train one with --policy.estimate_env_state=true")
-    mean, std = env_state_xy_stats(pre)
+    ckpt, policy, pre, post, mean, std = load_estimate_policy(a.checkpoint)
     estimates, poses, still_flags, start = [], [], [], {}  # per step; and each episode's first (x, y)
     policy.model.env_state_estimator.register_forward_hook(lambda m, i, out: estimates.append(out.detach()[0, :2]))
 
@@ -147,25 +169,14 @@ def run_heldout(a) -> list[dict]:
     """The estimate on a dataset's stored frames (demos the policy never trained on), per episode and overall: what
     the estimator generalizes to, without the closed loop's drift. On a lossless recording the frames are exactly
     what the env renders."""
-    from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
-
-    ckpt, policy, pre, _ = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
-                                       "train one with --policy.estimate_env_state=true")
-    mean, std = env_state_xy_stats(pre)
-    camera = policy.config.cameras[0]
-    table = load_frame_table(DatasetArgs(repo_id=REPO_ID, root=a.root,
-                                         episodes=episodes(a.episodes) if a.episodes else None))
-    table = dataclasses.replace(table, camera_key=camera)
-    frames = torch.cat(list(iterate_images(table, REPO_ID, batch_size=256)))
-    frames = frames.float() / 255 if frames.dtype == torch.uint8 else frames.float()
-    xy = torch.as_tensor(table.column(ENV_STATE)[:, :2], dtype=torch.float32)
-    ep = np.asarray(table.episode)
+    ckpt, policy, _, _, mean, std = load_estimate_policy(a.checkpoint)
+    frames, xy, ep = stored_frames(a.root, episodes(a.episodes) if a.episodes else None, policy.config.cameras[0])
     all_err, pre_err = [], []
     for e in np.unique(ep):
         idx = np.flatnonzero(ep == e)
         err = (estimate_xy(policy, frames[idx], policy.config.frame_gap, mean, std) - xy[idx]).norm(dim=1) * 100
         all_err.append(err)
-        pre_err.append(err[(xy[idx] - xy[idx[0]]).norm(dim=1) < 0.005])
+        pre_err.append(err[before_grasp(xy[idx])])
     row = {"measurement": "heldout", "checkpoint": str(ckpt), "root": a.root, "episodes": a.episodes,
            "rms_cm_all": rms(torch.cat(all_err)), "rms_cm_pre_grasp": rms(torch.cat(pre_err)),
            "per_episode_pre_grasp": [rms(x) for x in pre_err]}
@@ -179,17 +190,15 @@ def run_reset(a) -> list[dict]:
     policy knows of the cube before the arm moves, when nothing but the cube itself can say where it is."""
     from lerobot_psg.sim.aloha import FastAlohaEnv
 
-    ckpt, policy, pre, _ = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
-                                       "train one with --policy.estimate_env_state=true")
-    mean, std = env_state_xy_stats(pre)
-    camera = policy.config.cameras[0]
-    env = FastAlohaEnv("transfer_cube", cameras=(camera.split(".")[-1],), image_size=(72, 96), include_env_state=True)
+    ckpt, policy, _, _, mean, std = load_estimate_policy(a.checkpoint)
+    camera = policy.config.cameras[0].split(".")[-1]
+    env = FastAlohaEnv("transfer_cube", cameras=(camera,), image_size=(72, 96), include_env_state=True)
     rows = []
     for name, seeds in (("seeds", a.seeds), ("eval_seeds", a.eval_seeds)):
         errs = []
         for seed in episodes(seeds):
             obs, _ = env.reset(seed=seed)
-            frame = torch.as_tensor(obs["pixels"][camera.split(".")[-1]].copy()).permute(2, 0, 1).float()[None] / 255
+            frame = torch.as_tensor(obs["pixels"][camera].copy()).permute(2, 0, 1).float()[None] / 255
             true = torch.as_tensor(obs["environment_state"][:2], dtype=torch.float32)
             errs.append(float((estimate_xy(policy, frame, policy.config.frame_gap, mean, std)[0] - true).norm()) * 100)
         rows.append({"measurement": "reset", "checkpoint": str(ckpt), "seeds": seeds, "which": name,
@@ -199,13 +208,10 @@ def run_reset(a) -> list[dict]:
 
 
 def run_codec(a) -> list[dict]:
-    from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
     from lerobot_psg.recording_meta import read_recording_meta
     from lerobot_psg.sim.record import generate_episode
 
-    ckpt, policy, pre, _ = load_policy(a.checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
-                                       "train one with --policy.estimate_env_state=true")
-    mean, std = env_state_xy_stats(pre)
+    ckpt, policy, _, _, mean, std = load_estimate_policy(a.checkpoint)
     recording = read_recording_meta(a.root)
     if not recording.get("seeds"):
         sys.exit(f"{a.root} has no lerobot-psg-record metadata (meta/psg_recording.json): its episodes cannot be "
@@ -214,16 +220,7 @@ def run_codec(a) -> list[dict]:
     if len(policy.config.cameras) != 1:
         sys.exit("codec compares one camera: use a policy trained on one")
     eps = episodes(a.episodes)
-    table = load_frame_table(DatasetArgs(repo_id=REPO_ID, root=a.root, episodes=eps))
-    table = dataclasses.replace(table, camera_key=camera)
-    decoded = torch.cat(list(iterate_images(table, REPO_ID, batch_size=256)))
-    decoded = decoded.float() / 255 if decoded.dtype == torch.uint8 else decoded.float()
-    xy = torch.as_tensor(table.column(ENV_STATE)[:, :2], dtype=torch.float32)
-    ep = np.asarray(table.episode)
-    gap = policy.config.frame_gap
-
-    def estimate(frames: torch.Tensor) -> torch.Tensor:
-        return estimate_xy(policy, frames, gap, mean, std)
+    decoded, xy, ep = stored_frames(a.root, eps, camera)
 
     rows = []
     for e in eps:
@@ -234,8 +231,9 @@ def run_codec(a) -> list[dict]:
         live = torch.as_tensor(np.asarray(live)).permute(0, 3, 1, 2).float() / 255
         n = min(len(live), len(idx))
         true = xy[idx[:n]]
-        still = (true - true[0]).norm(dim=1) < 0.005
-        err = {name: ((estimate(frames) - true).norm(dim=1) * 100)[still] for name, frames in
+        still = before_grasp(true)
+        err = {name: ((estimate_xy(policy, frames, policy.config.frame_gap, mean, std) - true).norm(dim=1) * 100)[still]
+               for name, frames in
                (("live", live[:n]), ("decoded", decoded[idx[:n]]))}
         row = {"measurement": "codec", "checkpoint": str(ckpt), "root": a.root, "episode": int(e),
                "mean_abs_pixel_difference": round(float((live[:n] - decoded[idx[:n]]).abs().mean()), 4),

@@ -14,9 +14,10 @@ and print the success rate. Every command is printed before it runs, so each sta
 
 The presets live in configs/policy/aloha_transfer_cube_{cpu,gpu}.json (CLI flags per stage); `--config` also takes a
 preset file, e.g. configs/policy/aloha_insertion_cpu.json (the same recipe on ALOHA insertion). A preset's "encode"
-section names the readout once (and the thumbnail size for "cls_pixels"); the head is trained with the same. Stages whose output
-already exists are skipped, so an interrupted run resumes where it stopped. `--stock_eval` also evaluates the same
-checkpoint on LeRobot's stock `--env.type=aloha` (480x640, shadows: slower, and visually unlike the fast env).
+section names the readout once (and the thumbnail size for "cls_pixels"); the head is trained with the same.
+Stages whose output already exists are skipped, so an interrupted run resumes where it stopped. `--stock_eval` also
+evaluates the same checkpoint on LeRobot's stock `--env.type=aloha` (480x640, shadows: slower, and visually unlike the
+fast env).
 A training stage killed mid-way (a session limit, Ctrl-C) resumes from its last checkpoint with LeRobot's
 `--resume=true` when the same command is run again.
 """
@@ -157,8 +158,9 @@ def main() -> None:
         # The preset's encode section is the one home of the readout: the head is trained with the same.
         encode_flags, readout_flags = readout_flags_of(preset["encode"])
         if not (encoded / "meta" / "psg_encoded.json").is_file():
-            run([BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags, *dataset, f"--output_root={encoded}", "--overwrite", f"--device={device}"], out / "encode.log",
-                timings, "encode")
+            run([BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags, *dataset,
+                 f"--output_root={encoded}", "--overwrite", f"--device={device}"], out / "encode.log", timings,
+                "encode")
         train_data = [f"--dataset.repo_id=local/{preset['env']}_encoded", f"--dataset.root={encoded}"]
 
     policy_dir = out / "policy"

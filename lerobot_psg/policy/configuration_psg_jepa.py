@@ -166,7 +166,8 @@ class PSGJEPAConfig(PreTrainedConfig):
             raise PSGConfigError(f"Unknown visual_readout {self.visual_readout!r}. Choose one of: "
                                  f"{', '.join(VISUAL_READOUTS)}")
         if self.visual_readout == "cls_pixels" and self.thumbnail_size < 1:
-            raise PSGConfigError(f"thumbnail_size must be >= 1 for visual_readout=cls_pixels, got {self.thumbnail_size}")
+            raise PSGConfigError(f"thumbnail_size must be >= 1 for visual_readout=cls_pixels, got "
+                                 f"{self.thumbnail_size}")
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
             raise PSGConfigError(
                 f"temporal ensembling predicts a chunk at every step, so it needs --policy.n_action_steps=1 (got "
@@ -309,3 +310,8 @@ class PSGJEPAConfig(PreTrainedConfig):
     @property
     def image_channels(self) -> int | None:
         return self.input_features[self.cameras[0]].shape[0] if self.cameras else None
+
+    @property
+    def thumbnail_dim(self) -> int:
+        """Values the cls_pixels readout adds after each frame's latent (its thumbnail); 0 for the other readouts."""
+        return self.image_channels * self.thumbnail_size ** 2 if self.visual_readout == "cls_pixels" else 0

@@ -260,10 +260,8 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         enc = self.model.encoder
         if self.model.readout is not None:
             shape = (1 + enc.num_patches, enc.vit.embed_dim)
-        elif self.config.visual_readout == "cls_pixels":
-            shape = (enc.latent_dim + self.config.image_channels * self.config.thumbnail_size ** 2,)
         else:
-            shape = (enc.latent_dim,)
+            shape = (enc.latent_dim + self.config.thumbnail_dim,)
         out = []
         for key in keys:
             x = _tensor(batch[key], key)
@@ -372,9 +370,7 @@ class PSGJEPA(nn.Module):
                 in_channels=config.image_channels,
                 image_mean=tuple(config.image_mean), image_std=tuple(config.image_std),
             ))
-            per_frame = self.encoder.latent_dim
-            if config.visual_readout == "cls_pixels":
-                per_frame += config.image_channels * config.thumbnail_size ** 2
+            per_frame = self.encoder.latent_dim + config.thumbnail_dim
             if config.visual_readout == "patches":
                 self.readout = SpatialAttentionPool(config.embed_dim, self.encoder.patch_grid,
                                                     config.readout_queries, config.readout_value_dim)
@@ -573,10 +569,11 @@ def _use_encoded_dataset(config: PSGJEPAConfig, root) -> None:
     if config.visual_readout != meta["visual_readout"]:
         raise PSGConfigError(f"{source} was encoded for --policy.visual_readout={meta['visual_readout']}, not "
                              f"{config.visual_readout}: pass that readout, or re-encode")
-    if config.visual_readout == "cls_pixels" and config.thumbnail_size != meta.get("thumbnail_size"):
-        raise PSGConfigError(f"{source} holds {meta.get('thumbnail_size')}x{meta.get('thumbnail_size')} thumbnails, not "
-                             f"--policy.thumbnail_size={config.thumbnail_size}: pass that size, or re-encode with "
-                             f"lerobot-psg-encode --thumbnail_size={config.thumbnail_size}")
+    stored = meta.get("thumbnail_size")
+    if config.visual_readout == "cls_pixels" and config.thumbnail_size != stored:
+        raise PSGConfigError(f"{source} holds {stored}x{stored} thumbnails, not --policy.thumbnail_size="
+                             f"{config.thumbnail_size}: pass that size, or re-encode with lerobot-psg-encode "
+                             f"--thumbnail_size={config.thumbnail_size}")
     features = {k: f for k, f in config.input_features.items() if not k.startswith(ENCODED_PREFIX)}
     for key in encoded:
         features[camera_key(key)] = PolicyFeature(type=FeatureType.VISUAL, shape=tuple(meta["cameras"][camera_key(key)]))
