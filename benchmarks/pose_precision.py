@@ -14,7 +14,8 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
 - `heldout`: an `estimate_env_state` policy's estimate on the stored frames of demos it never trained on (a lossless
   recording's frames are exactly the env's renders): what the estimator generalizes to, without the closed loop.
 - `reset`: the estimate on the first frame of env seeds alone (the arm at home): what the policy knows of the cube
-  before the arm moves.
+  before the arm moves. `--renderer` takes those frames from aloha_fast with the stock shading or from LeRobot's
+  stock gym_aloha env instead, and reports how far each renderer's frames are from aloha_fast's.
 - `probe`: an MLP from a frozen encoder's latent (one camera, the current frame) to the cube's (x, y), fit on the
   frames of some demos and tested on others; RMS error in cm over every test frame and over the test frames before
   the grasp (the cube's (x, y) is still within 5 mm of where it started: the reach, the grasp and the lift, before
@@ -185,25 +186,62 @@ def run_heldout(a) -> list[dict]:
     return [row]
 
 
+RENDERERS = ("fast", "fast_full", "stock", "stock_at_train_size")
+
+
+def first_frames(renderer: str, camera: str, seeds: list[int], train_hw: tuple[int, int]):
+    """Each env seed's first frame from one renderer, as (C, H, W) in [0, 1], with the cube's true (x, y):
+    `fast` is aloha_fast as the demos record it (cheap shading, rendered at the training size), `fast_full` the same
+    with the stock shading (shadows, multisampling), `stock` LeRobot's gym_aloha env (480x640, shadows) as
+    `lerobot-eval --env.type=aloha` feeds it, and `stock_at_train_size` that frame area-resized to the training size."""
+    import gymnasium as gym
+    import torch.nn.functional as F
+
+    from lerobot_psg.sim.aloha import FastAlohaEnv, object_pose
+
+    if renderer.startswith("stock"):
+        import gym_aloha  # noqa: F401 - registers the env
+
+        env = gym.make("gym_aloha/AlohaTransferCube-v0", obs_type="pixels_agent_pos")
+    else:
+        env = FastAlohaEnv("transfer_cube", cameras=(camera,), image_size=train_hw,
+                           cheap_shading=renderer == "fast")
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        frame = torch.as_tensor(obs["pixels"][camera].copy()).permute(2, 0, 1).float() / 255
+        if renderer == "stock_at_train_size":
+            frame = F.interpolate(frame[None], size=train_hw, mode="area")[0]
+        yield frame, torch.as_tensor(object_pose("transfer_cube", seed)[:2], dtype=torch.float32)
+    env.close()
+
+
 def run_reset(a) -> list[dict]:
     """The estimate on each env seed's first frame (the arm at home, the cube where it spawned), alone: what the
-    policy knows of the cube before the arm moves, when nothing but the cube itself can say where it is."""
-    from lerobot_psg.sim.aloha import FastAlohaEnv
-
+    policy knows of the cube before the arm moves, when nothing but the cube itself can say where it is. With
+    `--renderer`, the same seeds from another renderer, and how far its frames are from `--reference`'s."""
     ckpt, policy, _, _, mean, std = load_estimate_policy(a.checkpoint)
     camera = policy.config.cameras[0].split(".")[-1]
-    env = FastAlohaEnv("transfer_cube", cameras=(camera,), image_size=(72, 96), include_env_state=True)
+    train_hw = tuple(policy.config.input_features[policy.config.cameras[0]].shape[1:])
     rows = []
     for name, seeds in (("seeds", a.seeds), ("eval_seeds", a.eval_seeds)):
-        errs = []
-        for seed in episodes(seeds):
-            obs, _ = env.reset(seed=seed)
-            frame = torch.as_tensor(obs["pixels"][camera].copy()).permute(2, 0, 1).float()[None] / 255
-            true = torch.as_tensor(obs["environment_state"][:2], dtype=torch.float32)
-            errs.append(float((estimate_xy(policy, frame, policy.config.frame_gap, mean, std)[0] - true).norm()) * 100)
-        rows.append({"measurement": "reset", "checkpoint": str(ckpt), "seeds": seeds, "which": name,
-                     "rms_cm": rms(torch.tensor(errs)), "per_seed_cm": [round(e, 2) for e in errs]})
-        print(f"the estimate on the first frame of env seeds {seeds}: {rows[-1]['rms_cm']} cm RMS", flush=True)
+        seeds = episodes(seeds)
+        errs, pixel_diff = [], []
+        reference = first_frames(a.reference, camera, seeds, train_hw) if a.renderer != a.reference else None
+        for frame, true in first_frames(a.renderer, camera, seeds, train_hw):
+            errs.append(float((estimate_xy(policy, frame[None], policy.config.frame_gap, mean, std)[0] - true).norm())
+                        * 100)
+            if reference is not None:  # the mean absolute pixel gap to the reference's frame, at the training size
+                ref, _ = next(reference)
+                small = torch.nn.functional.interpolate(frame[None], size=train_hw, mode="area")[0]
+                pixel_diff.append(float((small - ref).abs().mean()) * 255)
+        rows.append({"measurement": "reset", "checkpoint": str(ckpt), "seeds": a.seeds if name == "seeds"
+                     else a.eval_seeds, "which": name, "renderer": a.renderer, "rms_cm": rms(torch.tensor(errs)),
+                     "per_seed_cm": [round(e, 2) for e in errs],
+                     **({"reference": a.reference, "mean_abs_pixel_gap": round(float(np.mean(pixel_diff)), 2)}
+                        if pixel_diff else {})})
+        gap = f"; frames {rows[-1]['mean_abs_pixel_gap']}/255 from {a.reference}'s" if pixel_diff else ""
+        print(f"[{a.renderer}] the estimate on the first frame of env seeds {rows[-1]['seeds']}: {rows[-1]['rms_cm']}"
+              f" cm RMS{gap}", flush=True)
     return rows
 
 
@@ -344,6 +382,10 @@ def main() -> None:
     r.add_argument("--checkpoint", required=True)
     r.add_argument("--seeds", default="0-19", help="e.g. the policy's own demo seeds")
     r.add_argument("--eval_seeds", default="1000-1019")
+    r.add_argument("--renderer", choices=RENDERERS, default="fast",
+                   help="where the first frames come from (see first_frames); the stock ones are 480x640")
+    r.add_argument("--reference", choices=RENDERERS, default="fast",
+                   help="the renderer whose frames the pixel gap is measured against, at the training size")
     q = sub.add_parser("probe", help="RMS error of an MLP from frozen latents to the cube's (x, y)")
     q.add_argument("--encoders", required=True,
                    help="name=spec,... with lerobot-psg-probe's specs: a checkpoint, random:<size>, pixels:<side>")

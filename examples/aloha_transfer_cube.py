@@ -8,7 +8,7 @@
 
 and print the success rate. Every command is printed before it runs, so each stage can be rerun by hand.
 
-    python examples/aloha_transfer_cube.py                     # the CPU main job (2 cores, 42 min idle)
+    python examples/aloha_transfer_cube.py                     # the CPU main job (2 cores, 44 min idle)
     python examples/aloha_transfer_cube.py --config gpu        # full size, one GPU
     python examples/aloha_transfer_cube.py --out runs/tc --train_steps 300 --eval_episodes 2   # a quicker look
 
@@ -49,7 +49,26 @@ def load_preset(name_or_path: str) -> dict:
     if not path.is_file():
         raise SystemExit(f"no preset {name_or_path!r}: pass cpu, gpu or a JSON file like configs/policy/"
                          "aloha_transfer_cube_cpu.json")
-    return json.loads(path.read_text())
+    preset = json.loads(path.read_text())
+    check_preset(preset, str(path))
+    return preset
+
+
+def check_preset(preset: dict, name: str) -> None:
+    """Refuse, before anything runs, a preset that states a fact twice: the readout belongs to 'encode' (the head is
+    trained with it), the shading to 'record' (aloha_fast evaluates with the shading the demos were recorded in)."""
+    stated = [f for f in preset["train"] if f.startswith(("--policy.visual_readout=", "--policy.thumbnail_size="))]
+    if stated and "encode" in preset:
+        raise SystemExit(f"{name}: {stated} in 'train' repeats the 'encode' section; state the readout there only")
+    stated = [f for f in preset["eval"] if f.startswith("--env.cheap_shading")]
+    if stated:
+        raise SystemExit(f"{name}: {stated} in 'eval' restates the shading; set \"cheap_shading\" in 'record' only")
+
+
+def eval_flags(preset: dict) -> list[str]:
+    """The preset's aloha_fast eval flags, with the shading its demos were recorded in."""
+    shading = ["--env.cheap_shading=false"] if preset["record"].get("cheap_shading") is False else []
+    return [*preset["eval"], *shading]
 
 
 def override(flags: list[str], name: str, value) -> list[str]:
@@ -141,7 +160,8 @@ def main() -> None:
              f"--num_episodes={a.episodes or rec['num_episodes']}", f"--root={data}", f"--image_size={h}x{w}",
              f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}", "--overwrite",
              *(["--env_state"] if rec.get("env_state") else []),
-             *(["--video=false"] if rec.get("video") is False else [])],  # "video": false -> lossless frames
+             *(["--video=false"] if rec.get("video") is False else []),  # "video": false -> lossless frames
+             *(["--cheap_shading=false"] if rec.get("cheap_shading") is False else [])],  # shadows, multisampling
             out / "record.log", timings, "record")
     dataset = [f"--dataset.repo_id=local/{preset['env']}", f"--dataset.root={data}"]
 
@@ -166,15 +186,12 @@ def main() -> None:
     policy_dir = out / "policy"
     ckpt = policy_dir / "checkpoints" / "last" / "pretrained_model"
     flags = override(preset["train"], "steps", a.train_steps)
-    stated = [f for f in flags if f.startswith(("--policy.visual_readout=", "--policy.thumbnail_size="))]
-    if stated and "encode" in preset:
-        raise SystemExit(f"{a.config}: {stated} in 'train' repeats the 'encode' section; state the readout there only")
     flags = [*flags, *readout_flags]
     train_stage([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
                  *flags, *common], policy_dir, int(_flag(flags, "steps")), out / "train.log", timings, "train")
 
     results = {}
-    evals = [("eval", preset["eval"])]
+    evals = [("eval", eval_flags(preset))]
     if a.stock_eval:
         evals.append(("eval_stock", ["--env.type=aloha", f"--env.task={_flag(preset['eval'], 'env.task')}",
                                      "--eval.batch_size=1"]))

@@ -36,3 +36,36 @@ def test_preset_flags_parse_into_the_configs(preset):
 def test_a_misspelled_field_fails_to_parse():
     with pytest.raises(SystemExit):  # draccus's argparse: "unrecognized arguments"
         draccus.parse(config_class=PSGJEPAConfig, args=["--estimate_env_stat=true"])
+
+
+def example_module():
+    import importlib.util
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "aloha_transfer_cube.py"
+    spec = importlib.util.spec_from_file_location("aloha_transfer_cube_example", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("preset", PRESETS, ids=lambda p: p.stem)
+def test_the_example_loads_every_preset(preset):
+    assert example_module().load_preset(str(preset))["env"].startswith("aloha_")
+
+
+def test_a_fact_stated_twice_is_refused_before_anything_runs():
+    example = example_module()
+    preset = json.loads(PRESETS[0].read_text())
+    preset.setdefault("encode", {"visual_readout": "cls"})
+    with pytest.raises(SystemExit, match="repeats the 'encode' section"):
+        example.check_preset({**preset, "train": [*preset["train"], "--policy.visual_readout=cls"]}, "p.json")
+    with pytest.raises(SystemExit, match="set \"cheap_shading\" in 'record' only"):
+        example.check_preset({**preset, "eval": [*preset["eval"], "--env.cheap_shading=false"]}, "p.json")
+
+
+def test_aloha_fast_evaluates_in_the_shading_the_demos_were_recorded_in():
+    example = example_module()
+    preset = json.loads(PRESETS[0].read_text())
+    assert not any("cheap_shading" in f for f in example.eval_flags(preset))  # the env's default: cheap, as recorded
+    shaded = {**preset, "record": {**preset["record"], "cheap_shading": False}}
+    assert example.eval_flags(shaded)[-1] == "--env.cheap_shading=false"
