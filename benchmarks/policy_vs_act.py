@@ -25,9 +25,12 @@ where it stopped when the same command is rerun. `--report` writes the table and
 
 The demos are recorded as the main job records them (its preset's `record`: lossless frames with the cube pose):
 
-    lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 --root=data/tc50_lossless --image_size=72x96 \
-        --cameras=top --env_state --video=false
-    OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_vs_act.py --root data/tc50_lossless --seeds 0,1,2
+    lerobot-psg-record --env=aloha_transfer_cube --num_episodes=150 --root=data/tc150_lossless --image_size=72x96 \
+        --cameras=top --env_state --video=false --num_workers=2
+    OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_vs_act.py --root data/tc150_lossless --seeds 0,1,2
+
+The number of demos, the image size and the shading default to the preset's `record` section, so the comparison
+runs on the main job's data; `--episodes` takes the first N of `--root` instead.
     python benchmarks/policy_vs_act.py --report
 """
 
@@ -283,11 +286,14 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
     res = run_act(a, seed, run_dir) if method == "act" else run_psg_jepa(a, method, seed, run_dir, preset)
     hw = tuple(int(x) for x in a.image_hw.split("x"))
     t0 = time.time()
-    ev = lerobot_eval_aloha_fast(Path(res["checkpoint"]), run_dir / "eval", hw, a.eval_episodes, a.eval_seed)
+    shading = ["--env.cheap_shading=false"] if preset["record"].get("cheap_shading") is False else []  # as recorded
+    ev = lerobot_eval_aloha_fast(Path(res["checkpoint"]), run_dir / "eval", hw, a.eval_episodes, a.eval_seed,
+                                 extra=shading)
     total, trainable = parameter_counts(Path(res["checkpoint"]))
     res.update(method=method, seed=seed, **ev, eval_seconds=round(time.time() - t0, 1),
                train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,
-               budget_min=round(res["budget_s"] / 60, 1) if "budget_s" in res else None, episodes=a.episodes, eval_episodes=a.eval_episodes)
+               budget_min=round(res["budget_s"] / 60, 1) if "budget_s" in res else None, episodes=a.episodes,
+               eval_episodes=a.eval_episodes)
     result_file.write_text(json.dumps(res, indent=2))
     print(f"[policy_vs_act] {method} seed {seed}: success {ev['success_rate']:.2f}", flush=True)
     return res
@@ -344,9 +350,10 @@ def report(a) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--root", type=Path, default=Path("data/tc50_lossless"))
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--image_hw", default="72x96", help="the dataset's (and eval's) image size, HxW")
+    p.add_argument("--root", type=Path, default=Path("data/tc150_lossless"))
+    p.add_argument("--episodes", type=int, default=None, help="the first N demos (default: the preset's record)")
+    p.add_argument("--image_hw", default=None,
+                   help="the eval's image size, HxW (default: the preset's record, which is the demos')")
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--budget_min", type=float, default=None,
@@ -364,6 +371,8 @@ def main() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MUJOCO_GL", "egl")
     preset = json.loads(a.preset.read_text())
+    a.episodes = a.episodes or preset["record"]["num_episodes"]
+    a.image_hw = a.image_hw or "x".join(map(str, preset["record"]["image_size"]))
     unknown = sorted(set(a.methods.split(",")) - set(METHODS))
     if unknown:
         raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
