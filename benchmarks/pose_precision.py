@@ -162,6 +162,7 @@ def estimate_xy(policy, frames: torch.Tensor, gap: int, mean, std) -> torch.Tens
     the frame `gap` steps earlier (clamped at the start), as the policy pairs them."""
     t = torch.arange(len(frames))
     pair = torch.stack([frames[(t - gap).clamp_min(0)], frames[t]], dim=1)
+    pair = policy._at_training_size(pair, policy.config.cameras[0])  # as the policy does with its input frames
     visual = policy.model._visual_features(policy.model.encode([pair]))
     return policy.model.env_state_estimator(visual)[:, :2] * std + mean
 
@@ -186,14 +187,15 @@ def run_heldout(a) -> list[dict]:
     return [row]
 
 
-RENDERERS = ("fast", "fast_full", "stock", "stock_at_train_size")
+RENDERERS = ("fast", "fast_full", "fast_full_480", "stock", "stock_at_train_size")
 
 
 def first_frames(renderer: str, camera: str, seeds: list[int], train_hw: tuple[int, int]):
     """Each env seed's first frame from one renderer, as (C, H, W) in [0, 1], with the cube's true (x, y):
     `fast` is aloha_fast as the demos record it (cheap shading, rendered at the training size), `fast_full` the same
-    with the stock shading (shadows, multisampling), `stock` LeRobot's gym_aloha env (480x640, shadows) as
-    `lerobot-eval --env.type=aloha` feeds it, and `stock_at_train_size` that frame area-resized to the training size."""
+    with the stock shading (shadows, multisampling), `fast_full_480` that renderer at the stock env's 480x640
+    area-resized to the training size, `stock` LeRobot's gym_aloha env (480x640, shadows) as `lerobot-eval
+    --env.type=aloha` feeds it, and `stock_at_train_size` that frame area-resized to the training size."""
     import gymnasium as gym
     import torch.nn.functional as F
 
@@ -204,12 +206,13 @@ def first_frames(renderer: str, camera: str, seeds: list[int], train_hw: tuple[i
 
         env = gym.make("gym_aloha/AlohaTransferCube-v0", obs_type="pixels_agent_pos")
     else:
-        env = FastAlohaEnv("transfer_cube", cameras=(camera,), image_size=train_hw,
+        env = FastAlohaEnv("transfer_cube", cameras=(camera,),
+                           image_size=(480, 640) if renderer == "fast_full_480" else train_hw,
                            cheap_shading=renderer == "fast")
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
         frame = torch.as_tensor(obs["pixels"][camera].copy()).permute(2, 0, 1).float() / 255
-        if renderer == "stock_at_train_size":
+        if renderer in ("stock_at_train_size", "fast_full_480"):
             frame = F.interpolate(frame[None], size=train_hw, mode="area")[0]
         yield frame, torch.as_tensor(object_pose("transfer_cube", seed)[:2], dtype=torch.float32)
     env.close()
@@ -232,7 +235,7 @@ def run_reset(a) -> list[dict]:
                         * 100)
             if reference is not None:  # the mean absolute pixel gap to the reference's frame, at the training size
                 ref, _ = next(reference)
-                small = torch.nn.functional.interpolate(frame[None], size=train_hw, mode="area")[0]
+                small, ref = (torch.nn.functional.interpolate(f[None], size=train_hw, mode="area")[0] for f in (frame, ref))
                 pixel_diff.append(float((small - ref).abs().mean()) * 255)
         rows.append({"measurement": "reset", "checkpoint": str(ckpt), "seeds": a.seeds if name == "seeds"
                      else a.eval_seeds, "which": name, "renderer": a.renderer, "rms_cm": rms(torch.tensor(errs)),

@@ -122,6 +122,28 @@ def test_any_input_resolution_runs():
     assert policy.select_action(frames(batch=1, h=480, w=640)).shape == (1, A)
 
 
+def test_larger_frames_are_area_averaged_to_the_training_size_before_the_encoder():
+    """A 4x larger frame (the stock renderer's size for the demos' frames) reaches the encoder and the thumbnail as
+    its area average at the training size: the same chunk as that average fed directly; without the option it
+    reaches the encoder as it is."""
+    torch.manual_seed(0)
+    policy = PSGJEPAPolicy(make_config(visual_readout="cls_pixels", thumbnail_size=4, chunk_size=1,
+                                       n_action_steps=1)).eval()
+    large = frames(batch=1, h=4 * H, w=4 * W)
+    small = {**large, CAM: torch.nn.functional.interpolate(large[CAM], size=(H, W), mode="area")}
+    seen = []
+    real_encode = policy.model.encode
+    policy.model.encode = lambda images, *a, **k: (seen.append(images[0].shape[-2:]), real_encode(images, *a, **k))[1]
+    with torch.no_grad():
+        from_large, from_small = policy.predict_action_chunk(large), policy.predict_action_chunk(small)
+    assert seen == [(H, W), (H, W)]
+    torch.testing.assert_close(from_large, from_small)
+    policy.config.match_training_frame_size = False
+    with torch.no_grad():
+        as_it_is = policy.predict_action_chunk(large)
+    assert seen[-1] == (4 * H, 4 * W) and not torch.allclose(as_it_is, from_small)
+
+
 def test_two_cameras_share_one_encoder():
     cams = (CAM, "observation.images.wrist")
     policy = PSGJEPAPolicy(make_config(cameras=cams))

@@ -57,6 +57,12 @@ class PSGJEPAConfig(PreTrainedConfig):
             10), so an env-state estimator may read both; the cube knowledge then no longer comes from the encoder
             alone.
         thumbnail_size: the thumbnail's side for visual_readout="cls_pixels".
+        match_training_frame_size: a camera frame of another size than the training frames (the camera's
+            input_features shape), e.g. LeRobot's stock aloha env's 480x640 where the demos were 72x96, is first
+            area-averaged (or, larger, bilinearly resized) to the training size, so that it reaches the encoder and
+            the thumbnail through the same resize as the training frames did. With it, a policy trained on 72x96
+            stock-shaded frames places the cube on stock first frames to 2.3 cm instead of 3.6 (docs/results.md
+            section 12).
         use_env_state: also feed `observation.environment_state` (object poses; LeRobot's key) through its own
             projector. The env must report it (aloha_fast: --env.include_env_state=true).
         estimate_env_state: learn to estimate `observation.environment_state` from the visual features (an MLP,
@@ -110,6 +116,7 @@ class PSGJEPAConfig(PreTrainedConfig):
     readout_queries: int = 16
     readout_value_dim: int = 64
     thumbnail_size: int = 32
+    match_training_frame_size: bool = True
     condition_on_task: bool = False
     task_names: list[str] | None = None  # filled from the dataset's task list when condition_on_task
     task_embed_dim: int = 64

@@ -324,13 +324,31 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
                                  f"{tuple(x.shape)}")
             if x.is_floating_point():
                 check_finite(x, key, batch.get("index"))
-            images.append(x)
+            images.append(self._at_training_size(x, key))
         state, env_state = self._vector_inputs(batch)
         task_ids = None
         if cfg.condition_on_task:
             first = next(x for x in (*images, state, env_state, batch.get(ACTION)) if x is not None)
             task_ids = self._task_ids(batch.get("task"), first.shape[0], first.device)
         return images, state, env_state, task_ids
+
+    def _at_training_size(self, x: Tensor, key: str) -> Tensor:
+        """(B, 2, C, H, W) frames of camera `key`, resized to its training frames' (H, W) when they differ and
+        `match_training_frame_size`: the same frames, rendered larger, then reach the encoder and the thumbnail
+        through the resize the training frames went through (docs/results.md section 12)."""
+        feature = self.config.input_features.get(key)
+        if not self.config.match_training_frame_size or feature is None or len(feature.shape) != 3:
+            return x
+        hw = tuple(feature.shape[1:])
+        if tuple(x.shape[-2:]) == hw:
+            return x
+        b, t, c = x.shape[:3]
+        flat = x.reshape(b * t, c, *x.shape[-2:])
+        flat = flat.float() / 255.0 if flat.dtype == torch.uint8 else flat
+        smaller = flat.shape[-2] >= hw[0] and flat.shape[-1] >= hw[1]
+        flat = (F.interpolate(flat, size=hw, mode="area") if smaller
+                else F.interpolate(flat, size=hw, mode="bilinear", antialias=True, align_corners=False).clamp(0, 1))
+        return flat.reshape(b, t, c, *hw)
 
     def _vector_inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor | None, Tensor | None]:
         """(state, env_state) at the current step, checked and in the head's dtype; None where not used."""
