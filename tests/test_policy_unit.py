@@ -117,7 +117,7 @@ def test_select_action_pairs_current_frame_with_the_one_frame_gap_steps_back():
 
 
 def test_any_input_resolution_runs():
-    """A policy trained on 24x32 frames runs on the stock ALOHA env's 480x640: the encoder resizes."""
+    """A policy trained on 24x32 frames runs on the stock ALOHA env's 480x640 (resized to 24x32 first)."""
     policy = PSGJEPAPolicy(make_config())
     assert policy.select_action(frames(batch=1, h=480, w=640)).shape == (1, A)
 
