@@ -29,8 +29,9 @@ The demos are recorded as the main job records them (its preset's `record`: loss
         --cameras=top --env_state --video=false --num_workers=2
     OMP_NUM_THREADS=1 MUJOCO_GL=egl python benchmarks/policy_vs_act.py --root data/tc150_lossless --seeds 0,1,2
 
-The number of demos, the image size and the shading default to the preset's `record` section, so the comparison
-runs on the main job's data; `--episodes` takes the first N of `--root` instead.
+The number of demos and the image size default to the preset's `record` section, so the comparison runs on the main
+job's data (`--episodes` takes the first N of `--root` instead); the eval renders in the shading the demos' own
+recording says they were rendered in.
     python benchmarks/policy_vs_act.py --report
 """
 
@@ -51,6 +52,7 @@ from aloha_eval import lerobot_eval_aloha_fast
 from results_section import git_commit, write_section
 
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
+from lerobot_psg.recording_meta import recorded_shading_flags
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -286,9 +288,8 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
     res = run_act(a, seed, run_dir) if method == "act" else run_psg_jepa(a, method, seed, run_dir, preset)
     hw = tuple(int(x) for x in a.image_hw.split("x"))
     t0 = time.time()
-    shading = ["--env.cheap_shading=false"] if preset["record"].get("cheap_shading") is False else []  # as recorded
     ev = lerobot_eval_aloha_fast(Path(res["checkpoint"]), run_dir / "eval", hw, a.eval_episodes, a.eval_seed,
-                                 extra=shading)
+                                 extra=recorded_shading_flags(a.root))  # frames shaded as the demos were
     total, trainable = parameter_counts(Path(res["checkpoint"]))
     res.update(method=method, seed=seed, **ev, eval_seconds=round(time.time() - t0, 1),
                train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,

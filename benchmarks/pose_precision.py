@@ -235,7 +235,8 @@ def run_reset(a) -> list[dict]:
                         * 100)
             if reference is not None:  # the mean absolute pixel gap to the reference's frame, at the training size
                 ref, _ = next(reference)
-                small, ref = (torch.nn.functional.interpolate(f[None], size=train_hw, mode="area")[0] for f in (frame, ref))
+                small, ref = (torch.nn.functional.interpolate(f[None], size=train_hw, mode="area")[0]
+                              for f in (frame, ref))
                 pixel_diff.append(float((small - ref).abs().mean()) * 255)
         rows.append({"measurement": "reset", "checkpoint": str(ckpt), "seeds": a.seeds if name == "seeds"
                      else a.eval_seeds, "which": name, "renderer": a.renderer, "rms_cm": rms(torch.tensor(errs)),

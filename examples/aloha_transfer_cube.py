@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
+from lerobot_psg.recording_meta import recorded_shading_flags
 
 REPO = Path(__file__).resolve().parent.parent
 # The console scripts of this environment (where the plugin is installed); PSG_BIN points elsewhere, e.g. at the
@@ -65,10 +66,9 @@ def check_preset(preset: dict, name: str) -> None:
         raise SystemExit(f"{name}: {stated} in 'eval' restates the shading; set \"cheap_shading\" in 'record' only")
 
 
-def eval_flags(preset: dict) -> list[str]:
-    """The preset's aloha_fast eval flags, with the shading its demos were recorded in."""
-    shading = ["--env.cheap_shading=false"] if preset["record"].get("cheap_shading") is False else []
-    return [*preset["eval"], *shading]
+def eval_flags(preset: dict, data: Path) -> list[str]:
+    """The preset's aloha_fast eval flags, with the shading its demos (at `data`) were recorded in."""
+    return [*preset["eval"], *recorded_shading_flags(data)]
 
 
 def override(flags: list[str], name: str, value) -> list[str]:
@@ -191,7 +191,7 @@ def main() -> None:
                  *flags, *common], policy_dir, int(_flag(flags, "steps")), out / "train.log", timings, "train")
 
     results = {}
-    evals = [("eval", eval_flags(preset))]
+    evals = [("eval", eval_flags(preset, data))]
     if a.stock_eval:
         evals.append(("eval_stock", ["--env.type=aloha", f"--env.task={_flag(preset['eval'], 'env.task')}",
                                      "--eval.batch_size=1"]))

@@ -63,9 +63,13 @@ def test_a_fact_stated_twice_is_refused_before_anything_runs():
         example.check_preset({**preset, "eval": [*preset["eval"], "--env.cheap_shading=false"]}, "p.json")
 
 
-def test_aloha_fast_evaluates_in_the_shading_the_demos_were_recorded_in():
+def test_aloha_fast_evaluates_in_the_shading_the_demos_were_recorded_in(tmp_path):
+    from lerobot_psg.recording_meta import write_recording_meta
+
     example = example_module()
     preset = json.loads(PRESETS[0].read_text())
-    assert not any("cheap_shading" in f for f in example.eval_flags(preset))  # the env's default: cheap, as recorded
-    shaded = {**preset, "record": {**preset["record"], "cheap_shading": False}}
-    assert example.eval_flags(shaded)[-1] == "--env.cheap_shading=false"
+    (tmp_path / "meta").mkdir()
+    write_recording_meta(tmp_path, {"env": preset["env"], "cheap_shading": True})
+    assert not any("cheap_shading" in f for f in example.eval_flags(preset, tmp_path))  # the env's default, as recorded
+    write_recording_meta(tmp_path, {"env": preset["env"], "cheap_shading": False})
+    assert example.eval_flags(preset, tmp_path)[-1] == "--env.cheap_shading=false"
