@@ -52,7 +52,7 @@ from aloha_eval import lerobot_eval_aloha_fast
 from results_section import git_commit, write_section
 
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
-from lerobot_psg.recording_meta import recorded_shading_flags
+from lerobot_psg.recording_meta import recorded_render_flags
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -289,7 +289,7 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
     hw = tuple(int(x) for x in a.image_hw.split("x"))
     t0 = time.time()
     ev = lerobot_eval_aloha_fast(Path(res["checkpoint"]), run_dir / "eval", hw, a.eval_episodes, a.eval_seed,
-                                 extra=recorded_shading_flags(a.root))  # frames shaded as the demos were
+                                 extra=recorded_render_flags(a.root))  # frames rendered as the demos were
     total, trainable = parameter_counts(Path(res["checkpoint"]))
     res.update(method=method, seed=seed, **ev, eval_seconds=round(time.time() - t0, 1),
                train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,

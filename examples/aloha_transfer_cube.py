@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
-from lerobot_psg.recording_meta import recorded_shading_flags
+from lerobot_psg.recording_meta import recorded_render_flags
 
 REPO = Path(__file__).resolve().parent.parent
 # The console scripts of this environment (where the plugin is installed); PSG_BIN points elsewhere, e.g. at the
@@ -57,18 +57,20 @@ def load_preset(name_or_path: str) -> dict:
 
 def check_preset(preset: dict, name: str) -> None:
     """Refuse, before anything runs, a preset that states a fact twice: the readout belongs to 'encode' (the head is
-    trained with it), the shading to 'record' (aloha_fast evaluates with the shading the demos were recorded in)."""
+    trained with it), the shading and render size to 'record' (aloha_fast evaluates frames rendered as the demos
+    were)."""
     stated = [f for f in preset["train"] if f.startswith(("--policy.visual_readout=", "--policy.thumbnail_size="))]
     if stated and "encode" in preset:
         raise SystemExit(f"{name}: {stated} in 'train' repeats the 'encode' section; state the readout there only")
-    stated = [f for f in preset["eval"] if f.startswith("--env.cheap_shading")]
+    stated = [f for f in preset["eval"] if f.startswith(("--env.cheap_shading", "--env.render_"))]
     if stated:
-        raise SystemExit(f"{name}: {stated} in 'eval' restates the shading; set \"cheap_shading\" in 'record' only")
+        raise SystemExit(f"{name}: {stated} in 'eval' restates how the demos were rendered; set \"cheap_shading\" "
+                         "and \"render_size\" in 'record' only")
 
 
 def eval_flags(preset: dict, data: Path) -> list[str]:
-    """The preset's aloha_fast eval flags, with the shading its demos (at `data`) were recorded in."""
-    return [*preset["eval"], *recorded_shading_flags(data)]
+    """The preset's aloha_fast eval flags, with frames rendered as its demos (at `data`) were."""
+    return [*preset["eval"], *recorded_render_flags(data)]
 
 
 def override(flags: list[str], name: str, value) -> list[str]:
@@ -161,7 +163,8 @@ def main() -> None:
              f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}", "--overwrite",
              *(["--env_state"] if rec.get("env_state") else []),
              *(["--video=false"] if rec.get("video") is False else []),  # "video": false -> lossless frames
-             *(["--cheap_shading=false"] if rec.get("cheap_shading") is False else [])],  # shadows, multisampling
+             *(["--cheap_shading=false"] if rec.get("cheap_shading") is False else []),  # shadows, multisampling
+             *([f"--render_size={'x'.join(map(str, rec['render_size']))}"] if rec.get("render_size") else [])],
             out / "record.log", timings, "record")
     dataset = [f"--dataset.repo_id=local/{preset['env']}", f"--dataset.root={data}"]
 

@@ -2,9 +2,8 @@
 every consumer (pretraining defaults, the evaluation's env and probe targets), so nobody types it again.
 
 `meta/psg_recording.json` holds, among the recording's own log: `env` (the recorded env), `default_camera`,
-`joint_indices` (the entries of observation.state that are joint angles), `cheap_shading` (how its frames were
-rendered). A dataset recorded elsewhere has no such
-file; its consumers then need the explicit flags. Light module: json and pathlib only.
+`joint_indices` (the entries of observation.state that are joint angles), `cheap_shading` and `render_hw` (how its
+frames were rendered). A dataset recorded elsewhere has no such file; its consumers then need the explicit flags. Light module: json and pathlib only.
 """
 
 from __future__ import annotations
@@ -43,8 +42,14 @@ def recorded_env(root, repo_id: str, known) -> str | None:
     return next((name for name in known if name.lower() in haystack), None)
 
 
-def recorded_shading_flags(root) -> list[str]:
-    """The fast envs' eval flag for the shading a recording's frames were rendered in: none for their default (cheap
-    shading), `--env.cheap_shading=false` for a recording in the stock shading (a policy that reads pixels must be
-    evaluated on frames shaded like its demos: docs/results.md section 12)."""
-    return ["--env.cheap_shading=false"] if read_recording_meta(root).get("cheap_shading") is False else []
+def recorded_render_flags(root) -> list[str]:
+    """The fast envs' eval flags for how a recording's frames were rendered: none for their default (cheap shading, at
+    the image size), `--env.cheap_shading=false` for a recording in the stock shading, and `--env.render_height/width`
+    for one rendered larger and averaged down (a policy that reads pixels must be evaluated on frames rendered like
+    its demos: docs/results.md section 12)."""
+    meta = read_recording_meta(root)
+    flags = ["--env.cheap_shading=false"] if meta.get("cheap_shading") is False else []
+    if meta.get("render_hw"):
+        h, w = meta["render_hw"]
+        flags += [f"--env.render_height={h}", f"--env.render_width={w}"]
+    return flags

@@ -59,8 +59,9 @@ def test_a_fact_stated_twice_is_refused_before_anything_runs():
     preset.setdefault("encode", {"visual_readout": "cls"})
     with pytest.raises(SystemExit, match="repeats the 'encode' section"):
         example.check_preset({**preset, "train": [*preset["train"], "--policy.visual_readout=cls"]}, "p.json")
-    with pytest.raises(SystemExit, match="set \"cheap_shading\" in 'record' only"):
-        example.check_preset({**preset, "eval": [*preset["eval"], "--env.cheap_shading=false"]}, "p.json")
+    for restated in ("--env.cheap_shading=false", "--env.render_height=480"):
+        with pytest.raises(SystemExit, match="restates how the demos were rendered"):
+            example.check_preset({**preset, "eval": [*preset["eval"], restated]}, "p.json")
 
 
 def test_aloha_fast_evaluates_in_the_shading_the_demos_were_recorded_in(tmp_path):
@@ -73,3 +74,6 @@ def test_aloha_fast_evaluates_in_the_shading_the_demos_were_recorded_in(tmp_path
     assert not any("cheap_shading" in f for f in example.eval_flags(preset, tmp_path))  # the env's default, as recorded
     write_recording_meta(tmp_path, {"env": preset["env"], "cheap_shading": False})
     assert example.eval_flags(preset, tmp_path)[-1] == "--env.cheap_shading=false"
+    write_recording_meta(tmp_path, {"env": preset["env"], "cheap_shading": False, "render_hw": [480, 640]})
+    assert example.eval_flags(preset, tmp_path)[-3:] == ["--env.cheap_shading=false", "--env.render_height=480",
+                                                         "--env.render_width=640"]

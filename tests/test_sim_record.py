@@ -176,3 +176,47 @@ def test_lossless_recording_stores_the_env_frames_exactly(tmp_path):
     live = torch.as_tensor(np.asarray(live["frames"]["observation.images.top"])).permute(0, 3, 1, 2).float() / 255
     assert stored.shape == live.shape
     assert torch.allclose(stored.float(), live, atol=1e-6)
+
+
+def test_frames_rendered_larger_are_area_averaged_to_the_image_size(tmp_path):
+    """--render_size: the cameras are rendered at that size and averaged down (the stock env's 480x640 frames as the
+    policy sees them, docs/results.md section 12); the recording says so and the eval renders the same way."""
+    import numpy as np
+
+    from lerobot_psg.recording_meta import recorded_render_flags
+    from lerobot_psg.sim.aloha import FastAlohaEnv, area_downsample
+    from lerobot_psg.sim.record import main
+
+    root = tmp_path / "rendered_large"
+    main(["--env=aloha_transfer_cube", "--num_episodes=1", f"--root={root}", "--image_size=32x48",
+          "--render_size=96x144", "--episode_length=5", "--keep_failed", "--video=false"])
+    assert json.loads((root / "meta" / "psg_recording.json").read_text())["render_hw"] == [96, 144]
+    assert recorded_render_flags(root) == ["--env.render_height=96", "--env.render_width=144"]
+
+    large = FastAlohaEnv("transfer_cube", image_size=(96, 144))
+    small = FastAlohaEnv("transfer_cube", image_size=(32, 48), render_size=(96, 144))
+    big, got = large.reset(seed=0)[0]["pixels"]["top"], small.reset(seed=0)[0]["pixels"]["top"]
+    assert got.shape == (32, 48, 3) and got.dtype == np.uint8
+    # 3x3 blocks averaged: the exact mean of each block, rounded
+    expected = big.reshape(32, 3, 48, 3, 3).astype(np.float64).mean(axis=(1, 3))
+    assert np.abs(got.astype(np.float64) - expected).max() <= 0.5 + 1e-6
+    assert np.array_equal(area_downsample(big, (32, 48)), got)
+    direct = FastAlohaEnv("transfer_cube", image_size=(32, 48)).reset(seed=0)[0]["pixels"]["top"]
+    assert not np.array_equal(direct, got)  # rendering small is not the same picture
+
+
+def test_a_render_size_smaller_than_the_image_or_off_aloha_is_refused(tmp_path):
+    from lerobot_psg.sim.aloha import FastAlohaEnv
+    from lerobot_psg.sim.env_configs import AlohaFastEnvConfig
+    from lerobot_psg.sim.record import record_dataset
+
+    with pytest.raises(ValueError, match="smaller than image_size 72x96"):
+        record_dataset("aloha_transfer_cube", 1, tmp_path / "a", image_size=(72, 96), render_size="48x64")
+    with pytest.raises(ValueError, match="drop --render_size"):
+        record_dataset("ogbench_cube", 1, tmp_path / "b", image_size=64, render_size="480x640")
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    with pytest.raises(ValueError, match="smaller than image_size"):
+        FastAlohaEnv("transfer_cube", image_size=(72, 96), render_size=(48, 64))
+    with pytest.raises(ValueError, match="render_height and --env.render_width"):
+        AlohaFastEnvConfig(render_height=480)
+    assert AlohaFastEnvConfig(render_height=480, render_width=640).gym_kwargs["render_size"] == (480, 640)

@@ -2,7 +2,10 @@
 
 Same XML files and the same dm_control task classes as ``gym_aloha`` (so the physics is identical to the stock
 env), but the task's ``get_observation`` no longer renders three 640x480 cameras every step: this env renders only
-the cameras asked for, at the size asked for, optionally with "cheap shading" (no shadows, no MSAA).
+the cameras asked for, at the size asked for, optionally with "cheap shading" (no shadows, no MSAA). With
+``render_size`` it renders each camera larger and area-averages it down to ``image_size``: at the stock env's 480x640
+in the stock shading, those frames equal the stock env's frames area-averaged to ``image_size``, which is what a
+psg_jepa policy sees of the stock env (docs/results.md section 12).
 
 Observations follow gym_aloha's ``pixels_agent_pos`` layout: ``{"pixels": {cam: HxWx3 uint8}, "agent_pos": (14,)}``,
 so LeRobot's ``preprocess_observation`` maps them to ``observation.images.<cam>`` / ``observation.state``. With
@@ -60,6 +63,17 @@ def image_hw(image_size: int | Sequence[int]) -> tuple[int, int]:
         return int(image_size), int(image_size)
     h, w = image_size
     return int(h), int(w)
+
+
+def area_downsample(frame: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """An (H, W, 3) uint8 frame area-averaged to `hw` (torch's "area" interpolation, as the policy resizes a frame of
+    another size than its training frames), rounded back to uint8."""
+    import torch
+    import torch.nn.functional as F
+
+    x = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float()
+    small = F.interpolate(x, size=hw, mode="area")[0].permute(1, 2, 0)
+    return small.round().clamp(0, 255).to(torch.uint8).numpy()
 
 
 def apply_cheap_shading(physics) -> None:
@@ -148,6 +162,7 @@ class FastAlohaEnv(gym.Env):
         include_proprio: bool = False,
         visualization_size: int | Sequence[int] | None = (240, 320),
         include_env_state: bool = False,
+        render_size: int | Sequence[int] | None = None,
     ):
         super().__init__()
         if task not in ALOHA_TASKS:
@@ -163,6 +178,14 @@ class FastAlohaEnv(gym.Env):
         self.render_mode = render_mode
         self.cameras = cameras
         self.image_hw = image_hw(image_size)
+        # The camera frames are rendered at render_hw and area-averaged down to image_hw (None: rendered at image_hw).
+        self.render_hw = image_hw(render_size) if render_size else None
+        if self.render_hw == self.image_hw:
+            self.render_hw = None
+        if self.render_hw and (self.render_hw[0] < self.image_hw[0] or self.render_hw[1] < self.image_hw[1]):
+            raise ValueError(f"render_size {self.render_hw[0]}x{self.render_hw[1]} is smaller than image_size "
+                             f"{self.image_hw[0]}x{self.image_hw[1]}: frames are rendered at render_size and averaged "
+                             "down, so give a render_size at least as large (the stock env renders 480x640), or none")
         self.visualization_hw = image_hw(visualization_size) if visualization_size else self.image_hw
         self.cheap_shading = cheap_shading
         self.include_proprio = include_proprio
@@ -208,8 +231,14 @@ class FastAlohaEnv(gym.Env):
     def render(self):
         return self.render_camera("top", self.visualization_hw)
 
+    def camera_frame(self, camera: str) -> np.ndarray:
+        """The observation frame of `camera`: rendered at image_hw, or at render_hw and area-averaged to image_hw."""
+        if self.render_hw is None:
+            return self.render_camera(camera)
+        return area_downsample(self.render_camera(camera, self.render_hw), self.image_hw)
+
     def _format_obs(self, raw) -> dict[str, Any]:
-        images = {c: self.render_camera(c) for c in self.cameras}
+        images = {c: self.camera_frame(c) for c in self.cameras}
         if self.obs_type == "pixels":
             obs: dict[str, Any] = dict(images)
         else:

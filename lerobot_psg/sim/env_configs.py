@@ -41,6 +41,10 @@ class AlohaFastEnvConfig(EnvConfig):
     observation_width: int | None = None
     cameras: str = "top"  # comma-separated
     cheap_shading: bool = True
+    # Render the cameras at render_height x render_width and area-average them down to the image size (e.g. 480 x 640
+    # with cheap_shading=false: the stock env's frames as a psg_jepa policy sees them). Unset: render at the image size.
+    render_height: int | None = None
+    render_width: int | None = None
     # Also return joint_vel, ee_pos, ee_rot6d, gripper, gripper_vel (LeRobot maps them to observation.<key>).
     include_proprio: bool = False
     # Also return the object pose(s) as observation.environment_state (for policies trained on true state).
@@ -55,6 +59,7 @@ class AlohaFastEnvConfig(EnvConfig):
     def __post_init__(self):
         if self.task not in ALOHA_GYM_TASKS:
             raise ValueError(f"aloha_fast task must be one of {list(ALOHA_GYM_TASKS)}, got {self.task!r}")
+        _ = self.render_hw  # both render sides or neither, told at parse time
         h, w = self.image_hw
         for cam in _cameras(self.cameras):
             if self.obs_type == "pixels":
@@ -79,6 +84,14 @@ class AlohaFastEnvConfig(EnvConfig):
         return (self.observation_height or self.image_size, self.observation_width or self.image_size)
 
     @property
+    def render_hw(self) -> tuple[int, int] | None:
+        if self.render_height is None and self.render_width is None:
+            return None
+        if self.render_height is None or self.render_width is None:
+            raise ValueError("give both --env.render_height and --env.render_width (e.g. 480 and 640), or neither")
+        return (self.render_height, self.render_width)
+
+    @property
     def package_name(self) -> str:
         return "lerobot_psg.sim"
 
@@ -98,6 +111,7 @@ class AlohaFastEnvConfig(EnvConfig):
             "include_proprio": self.include_proprio,
             "include_env_state": self.include_env_state,
             "visualization_size": (self.visualization_height, self.visualization_width),
+            "render_size": self.render_hw,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False):

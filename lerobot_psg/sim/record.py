@@ -27,25 +27,44 @@ MAX_DEMO_SEED = 999  # lerobot-eval seeds start at 1000
 MIN_IMAGE_SIDE = 32
 
 
-def _image_hw(image_size) -> tuple[int, int]:
+def _parse_hw(size, what: str) -> tuple[int, int]:
+    """96, "96", "96x128", (96, 128) -> (height, width)."""
     try:
-        if isinstance(image_size, str):
-            parts = image_size.lower().replace(",", "x").split("x")
+        if isinstance(size, str):
+            parts = size.lower().replace(",", "x").split("x")
             if len(parts) > 2:
                 raise ValueError
-            hw = (int(parts[0]), int(parts[0])) if len(parts) == 1 else (int(parts[0]), int(parts[1]))
-        elif isinstance(image_size, int):
-            hw = image_size, image_size
-        else:
-            h, w = image_size
-            hw = int(h), int(w)
+            return (int(parts[0]), int(parts[0])) if len(parts) == 1 else (int(parts[0]), int(parts[1]))
+        if isinstance(size, int):
+            return size, size
+        h, w = size
+        return int(h), int(w)
     except (TypeError, ValueError):
-        raise ValueError(f"image_size must be N or HxW (e.g. 96 or 96x128), got {image_size!r}") from None
+        raise ValueError(f"{what} must be N or HxW (e.g. 96 or 96x128), got {size!r}") from None
+
+
+def _image_hw(image_size) -> tuple[int, int]:
+    hw = _parse_hw(image_size, "image_size")
     if min(hw) < MIN_IMAGE_SIDE:
         raise ValueError(f"image_size {hw[0]}x{hw[1]} is too small: the frames are stored as AV1 video, whose encoder "
                          f"fails (or crashes the process) below {MIN_IMAGE_SIDE} pixels a side. Record at "
                          f"{MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} or more; the encoders resize frames themselves.")
     return hw
+
+
+def _render_hw(render_size, image_hw: tuple[int, int], env: str) -> tuple[int, int] | None:
+    """The size the cameras are rendered at before being area-averaged to image_hw, or None (rendered at it)."""
+    if render_size is None:
+        return None
+    hw = _parse_hw(render_size, "render_size")
+    if ENV_SPECS[env].family != "aloha":
+        raise ValueError(f"render_size is for the ALOHA envs (their stock env renders 480x640); {env} renders at "
+                         "image_size: drop --render_size")
+    if hw[0] < image_hw[0] or hw[1] < image_hw[1]:
+        raise ValueError(f"render_size {hw[0]}x{hw[1]} is smaller than image_size {image_hw[0]}x{image_hw[1]}: frames "
+                         "are rendered at render_size and averaged down to image_size, so give a larger one (the "
+                         "stock ALOHA env renders 480x640) or none")
+    return None if hw == image_hw else hw
 
 
 def generate_episode(
@@ -56,15 +75,20 @@ def generate_episode(
     cheap_shading: bool = True,
     episode_length: int | None = None,
     randomize: bool = False,
+    render_hw: tuple[int, int] | None = None,
 ) -> dict[str, Any]:
-    """One episode in memory: ``{"frames": {key: (T, ...)}, "success": bool, ...}``."""
+    """One episode in memory: ``{"frames": {key: (T, ...)}, "success": bool, ...}``. ``render_hw`` (ALOHA only):
+    the cameras are rendered at that size and area-averaged down to ``image_hw``."""
     spec = ENV_SPECS[env]
     length = episode_length or spec.episode_length
     if spec.family == "aloha":
         from lerobot_psg.sim import scripted
 
         task = env.removeprefix("aloha_")
-        return scripted.record_episode(task, seed, tuple(cameras), image_hw, cheap_shading, length, randomize)
+        return scripted.record_episode(task, seed, tuple(cameras), image_hw, cheap_shading, length, randomize,
+                                       render_hw)
+    if render_hw is not None:
+        raise ValueError(f"render_hw is for the ALOHA envs only, not {env}")
     if spec.family == "ogbench":
         from lerobot_psg.sim import ogbench_cube
 
@@ -111,6 +135,7 @@ def record_dataset(
     require_success: bool = True,
     env_state: bool = False,
     video: bool = True,
+    render_size: int | tuple | str | None = None,
 ) -> Path:
     """Record ``num_episodes`` successful episodes of ``env`` into a LeRobotDataset at ``root``; returns ``root``.
 
@@ -119,6 +144,8 @@ def record_dataset(
     require_success=False)``. Crashed episodes are never written. ``video=False`` stores the frames as lossless
     images instead of AV1 video: the frames a policy then trains on are the env's own (docs/results.md section 10
     measured a visual estimate twice as far off on live frames as on the decoded video of the same states).
+    ``render_size`` (ALOHA): render the cameras at that size and area-average them down to ``image_size``; at the
+    stock env's 480x640 with ``cheap_shading=False`` the frames are the stock env's as a psg_jepa policy sees them.
     """
     if env not in ENV_SPECS:
         raise ValueError(f"unknown env {env!r}; valid envs: {', '.join(ENV_NAMES)}")
@@ -135,6 +162,7 @@ def record_dataset(
         raise ValueError("num_episodes must be >= 1")
     # Every setting is checked before anything on disk is touched (an existing --root included).
     image_hw = _image_hw(image_size)
+    render_hw = _render_hw(render_size, image_hw, env)
     if episode_length is not None and episode_length < 1:
         raise ValueError(f"episode_length must be >= 1 (or left unset for {env}'s {spec.episode_length}), got "
                          f"{episode_length}")
@@ -151,14 +179,15 @@ def record_dataset(
     refuse_existing(root, overwrite)
     with staged_dir(root, overwrite) as staging:
         _record_into(staging, root, env, spec, num_episodes, image_hw, cameras, seed_start, last_seed, num_workers,
-                     cheap_shading, length, repo_id, randomize, progress, require_success, env_state, video)
+                     cheap_shading, length, repo_id, randomize, progress, require_success, env_state, video,
+                     render_hw)
     return root
 
 
 def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, image_hw: tuple[int, int],
                  cameras: tuple[str, ...], seed_start: int, last_seed: int, num_workers: int, cheap_shading: bool,
                  length: int, repo_id: str, randomize: bool, progress: bool, require_success: bool,
-                 env_state: bool, video: bool = True) -> None:
+                 env_state: bool, video: bool = True, render_hw: tuple[int, int] | None = None) -> None:
     """Record into `staging`, which becomes `root` once this returns (the metadata written last)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
@@ -173,7 +202,8 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
         robot_type=spec.robot_type,
         use_videos=video,
     )
-    jobs = ((env, s, cameras, image_hw, cheap_shading, length, randomize) for s in range(seed_start, last_seed + 1))
+    jobs = ((env, s, cameras, image_hw, cheap_shading, length, randomize, render_hw)
+            for s in range(seed_start, last_seed + 1))
     n_ok, n_succ, n_tried, seeds_ok, seeds_failed, errors = 0, 0, 0, [], [], {}
     bar = tqdm(total=num_episodes, desc=f"record {env}", unit="ep", disable=not progress)
     pool = None
@@ -237,6 +267,7 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
         "env_state": env_state,
         "video": video,
         "cheap_shading": cheap_shading,
+        "render_hw": list(render_hw) if render_hw else None,  # rendered at this size, area-averaged to image_hw
         "episode_length": length,
         "randomize": randomize,
         "require_success": require_success,
@@ -268,6 +299,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--num_workers", type=int, default=1)
     p.add_argument("--overwrite", nargs="?", const=True, default=False, type=_bool)
     p.add_argument("--cheap_shading", nargs="?", const=True, default=True, type=_bool)
+    p.add_argument("--render_size", default=None,
+                   help="ALOHA: render the cameras at this HxW and area-average them down to --image_size (480x640 "
+                        "with --cheap_shading=false: the stock env's frames as the policy sees them; slow)")
     p.add_argument("--episode_length", type=int, default=None)
     p.add_argument("--repo_id", default=None)
     p.add_argument("--keep_failed", nargs="?", const=True, default=False, type=_bool,
@@ -301,6 +335,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             require_success=not a.keep_failed,
             env_state=a.env_state,
             video=a.video,
+            render_size=a.render_size,
         )
     except (ValueError, FileExistsError) as e:
         print(f"lerobot-psg-record: error: {e}", file=sys.stderr)

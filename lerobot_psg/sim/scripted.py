@@ -208,15 +208,18 @@ def record_episode(
     cheap_shading: bool = True,
     episode_length: int = 300,
     randomize: bool = False,
+    render_hw=None,
 ) -> dict:
-    """One scripted demo: EE pass (no rendering), then the rendered joint-space replay.
+    """One scripted demo: EE pass (no rendering), then the rendered joint-space replay (cameras rendered at
+    ``render_hw`` and area-averaged to ``image_hw`` when given).
 
     Returns ``{"frames": {key: (T, ...) array}, "success": bool, "first_success": int, "max_reward": float}``.
     """
     ee = _cached(("ee", task), lambda: A.make_ee_env(task))
     env = _cached(
-        ("joint", task, tuple(cameras), tuple(image_hw), cheap_shading),
-        lambda: A.FastAlohaEnv(task, cameras=cameras, image_size=image_hw, cheap_shading=cheap_shading),
+        ("joint", task, tuple(cameras), tuple(image_hw), cheap_shading, render_hw and tuple(render_hw)),
+        lambda: A.FastAlohaEnv(task, cameras=cameras, image_size=image_hw, cheap_shading=cheap_shading,
+                               render_size=render_hw),
     )
     params = ExpertParams.randomized(np.random.default_rng(seed)) if randomize else ExpertParams()
     actions, _, _ = ee_pass(task, seed, episode_length, params, env=ee)
