@@ -10,6 +10,7 @@ and print the success rate. Every command is printed before it runs, so each sta
 
     python examples/aloha_transfer_cube.py                     # the CPU main job (2 cores, 44 min idle)
     python examples/aloha_transfer_cube.py --config gpu        # full size, one GPU
+    python examples/aloha_transfer_cube.py --config stock --out outputs/stock_frames --stock_eval   # stock-env frames
     python examples/aloha_transfer_cube.py --out runs/tc --train_steps 300 --eval_episodes 2   # a quicker look
 
 The presets live in configs/policy/aloha_transfer_cube_{cpu,gpu}.json (CLI flags per stage); `--config` also takes a
