@@ -3,7 +3,10 @@ writes it): the text outside the markers is never touched, a missing section is 
 
 from __future__ import annotations
 
+import os
+import platform
 import subprocess
+from importlib import metadata
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -37,3 +40,23 @@ def git_commit(short: bool = True) -> str:
     commit = subprocess.run(args, capture_output=True, text=True).stdout.strip() or "unknown"
     dirty = subprocess.run(["git", "-C", str(REPO), "diff", "--quiet", "HEAD", "--"], capture_output=True).returncode
     return commit + ("+dirty" if dirty == 1 else "")
+
+
+def machine() -> dict:
+    """What a benchmark ran on (stored with its results: a run that spans sittings may span machines)."""
+    info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(), "python": platform.python_version(),
+            "load_average_1min": round(os.getloadavg()[0], 2)}
+    for pkg in ("torch", "lerobot"):
+        try:
+            info[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    try:
+        gpus = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True,
+                              text=True, timeout=30).stdout.strip()
+        if gpus:
+            info["gpus"] = gpus.splitlines()
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    return info

@@ -30,7 +30,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import re
 import shlex
 import subprocess
@@ -38,14 +37,13 @@ import sys
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
 from aloha_transfer_cube import checkpoint_step, run, train_stage  # noqa: E402
-from results_section import REPO, RESULTS_MD, git_commit, write_section  # noqa: E402
+from results_section import REPO, RESULTS_MD, git_commit, machine, write_section  # noqa: E402
 
 BIN = Path(sys.executable).parent
 KINDS = ("data", "pretrain", "probe", "rollout", "plan")
@@ -334,25 +332,6 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
 
 
 # --- running -----------------------------------------------------------------------------------------------------
-def machine() -> dict:
-    info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(), "python": platform.python_version(),
-            "load_average_1min": round(os.getloadavg()[0], 2)}
-    for pkg in ("torch", "lerobot"):
-        try:
-            info[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            pass
-    try:
-        gpus = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True,
-                              text=True, timeout=30).stdout.strip()
-        if gpus:
-            info["gpus"] = gpus.splitlines()
-    except (OSError, subprocess.TimeoutExpired):
-        pass
-    return info
-
-
 class StageLog:
     """<out>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed)."""
 
