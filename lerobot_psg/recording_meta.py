@@ -3,7 +3,8 @@ every consumer (pretraining defaults, the evaluation's env and probe targets), s
 
 `meta/psg_recording.json` holds, among the recording's own log: `env` (the recorded env), `default_camera`,
 `joint_indices` (the entries of observation.state that are joint angles), `cheap_shading` and `render_hw` (how its
-frames were rendered). A dataset recorded elsewhere has no such file; its consumers then need the explicit flags. Light module: json and pathlib only.
+frames were rendered). A dataset recorded elsewhere has no such file; its consumers then need the explicit flags.
+Light module: json and pathlib only.
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ from gym_aloha.utils import sample_box_pose, sample_insertion_pose
 from gymnasium import spaces
 
 from lerobot_psg.sim.features import ALOHA_ARM_JOINT_IDX as ARM_JOINT_IDX
-from lerobot_psg.sim.features import ALOHA_CAMERAS, ENV_SPECS
+from lerobot_psg.sim.features import ALOHA_CAMERAS, ENV_SPECS, render_size_for
 from lerobot_psg.sim.renderer_cache import apply_cheap_shading as shade_cheaply
 from lerobot_psg.sim.renderer_cache import free_before_exit, free_rendering_contexts
 
@@ -179,13 +179,7 @@ class FastAlohaEnv(gym.Env):
         self.cameras = cameras
         self.image_hw = image_hw(image_size)
         # The camera frames are rendered at render_hw and area-averaged down to image_hw (None: rendered at image_hw).
-        self.render_hw = image_hw(render_size) if render_size else None
-        if self.render_hw == self.image_hw:
-            self.render_hw = None
-        if self.render_hw and (self.render_hw[0] < self.image_hw[0] or self.render_hw[1] < self.image_hw[1]):
-            raise ValueError(f"render_size {self.render_hw[0]}x{self.render_hw[1]} is smaller than image_size "
-                             f"{self.image_hw[0]}x{self.image_hw[1]}: frames are rendered at render_size and averaged "
-                             "down, so give a render_size at least as large (the stock env renders 480x640), or none")
+        self.render_hw = render_size_for(image_hw(render_size) if render_size else None, self.image_hw)
         self.visualization_hw = image_hw(visualization_size) if visualization_size else self.image_hw
         self.cheap_shading = cheap_shading
         self.include_proprio = include_proprio

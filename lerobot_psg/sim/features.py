@@ -202,6 +202,18 @@ PAIR_TARGETS["aloha_insertion"] = dict(PAIR_TARGETS["aloha_transfer_cube"])
 PAIR_TARGETS["ogbench_cube_task"] = dict(PAIR_TARGETS["ogbench_cube"])
 
 
+def render_size_for(render_hw: tuple[int, int] | None, image_hw: tuple[int, int]) -> tuple[int, int] | None:
+    """The size to render the cameras at before area-averaging them to `image_hw` (the recorder's --render_size and
+    aloha_fast's render_height/width): None when unset or equal to the image size; refused when smaller."""
+    if render_hw is None or tuple(render_hw) == tuple(image_hw):
+        return None
+    if render_hw[0] < image_hw[0] or render_hw[1] < image_hw[1]:
+        raise ValueError(f"render_size {render_hw[0]}x{render_hw[1]} is smaller than image_size "
+                         f"{image_hw[0]}x{image_hw[1]}: frames are rendered at render_size and averaged down to "
+                         "image_size, so give a larger one (the stock ALOHA env renders 480x640) or none")
+    return tuple(render_hw)
+
+
 def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ...],
                      env_state: bool = False, video: bool = True) -> dict[str, dict]:
     """LeRobotDataset ``features`` for ``env``: images as (lossy) video, or as lossless PNG images with

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from lerobot_psg.recording_meta import write_recording_meta
-from lerobot_psg.sim.features import ENV_NAMES, ENV_SPECS, dataset_features
+from lerobot_psg.sim.features import ENV_NAMES, ENV_SPECS, dataset_features, render_size_for
 from lerobot_psg.staging import refuse_existing, staged_dir
 
 MAX_DEMO_SEED = 999  # lerobot-eval seeds start at 1000
@@ -60,11 +60,7 @@ def _render_hw(render_size, image_hw: tuple[int, int], env: str) -> tuple[int, i
     if ENV_SPECS[env].family != "aloha":
         raise ValueError(f"render_size is for the ALOHA envs (their stock env renders 480x640); {env} renders at "
                          "image_size: drop --render_size")
-    if hw[0] < image_hw[0] or hw[1] < image_hw[1]:
-        raise ValueError(f"render_size {hw[0]}x{hw[1]} is smaller than image_size {image_hw[0]}x{image_hw[1]}: frames "
-                         "are rendered at render_size and averaged down to image_size, so give a larger one (the "
-                         "stock ALOHA env renders 480x640) or none")
-    return None if hw == image_hw else hw
+    return render_size_for(hw, image_hw)
 
 
 def generate_episode(
