@@ -270,7 +270,7 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
         data[env] = root
         stages.append(Stage(f"data/{env}", "data", env, [
             str(BIN / "lerobot-psg-record"), f"--env={env}", f"--num_episodes={d['episodes']}", *d["record"],
-            *p["record"], "--overwrite", f"--root={root}"], root))
+            *p["record"], "--overwrite", "--resume", f"--root={root}"], root))
 
     def dataset_flags(env: str) -> list[str]:
         return [f"--dataset.repo_id=local/{env}", f"--dataset.root={data[env]}"]

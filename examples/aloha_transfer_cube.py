@@ -20,7 +20,8 @@ Stages whose output already exists are skipped, so an interrupted run resumes wh
 evaluates the same checkpoint on LeRobot's stock `--env.type=aloha` (480x640, shadows: slower, and visually unlike the
 fast env).
 A training stage killed mid-way (a session limit, Ctrl-C) resumes from its last checkpoint with LeRobot's
-`--resume=true` when the same command is run again.
+`--resume=true` when the same command is run again; a recording killed mid-way keeps the episodes it generated
+(`lerobot-psg-record --resume`).
 """
 
 from __future__ import annotations
@@ -161,7 +162,7 @@ def main() -> None:
         h, w = rec["image_size"]
         run([BIN / "lerobot-psg-record", f"--env={preset['env']}",
              f"--num_episodes={a.episodes or rec['num_episodes']}", f"--root={data}", f"--image_size={h}x{w}",
-             f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}", "--overwrite",
+             f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}", "--overwrite", "--resume",
              *(["--env_state"] if rec.get("env_state") else []),
              *(["--video=false"] if rec.get("video") is False else []),  # "video": false -> lossless frames
              *(["--cheap_shading=false"] if rec.get("cheap_shading") is False else []),  # shadows, multisampling

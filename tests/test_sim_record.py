@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from lerobot_psg.sim.features import ENV_SPECS, JOINT_INDICES, PAIR_TARGETS, PROBE_TARGETS, dataset_features
 from lerobot_psg.sim.record import main, record_dataset
@@ -220,3 +221,47 @@ def test_a_render_size_smaller_than_the_image_or_off_aloha_is_refused(tmp_path):
     with pytest.raises(ValueError, match="render_height and --env.render_width"):
         AlohaFastEnvConfig(render_height=480)
     assert AlohaFastEnvConfig(render_height=480, render_width=640).gym_kwargs["render_size"] == (480, 640)
+
+
+def test_an_interrupted_recording_resumes_from_the_episodes_it_kept(tmp_path, monkeypatch, capsys):
+    """A killed recording loses no generated episode: `--resume` loads the kept ones and generates only the rest,
+    and the dataset equals one recorded in a single go. Without `--resume`, or with other settings, it is refused."""
+    from lerobot_psg.sim import record as R
+
+    real, calls = R.generate_episode, []
+
+    def generate(env, seed, *args, **kwargs):
+        calls.append(seed)
+        if interrupt_at == seed:
+            raise KeyboardInterrupt  # a Ctrl-C; a SIGKILL leaves the same kept files
+        return real(env, seed, *args, **kwargs)
+
+    monkeypatch.setattr(R, "generate_episode", generate)
+    flags = ["--env=aloha_transfer_cube", "--num_episodes=3", "--image_size=32x32", "--episode_length=20",
+             "--keep_failed", "--video=false"]
+    root, kept = tmp_path / "tc", tmp_path / "tc.episodes"
+    interrupt_at = 2
+    with pytest.raises(KeyboardInterrupt):
+        R.main([*flags, f"--root={root}"])
+    assert not root.exists()
+    assert sorted(p.name for p in kept.glob("seed_*.json")) == ["seed_0000.json", "seed_0001.json"]
+
+    for extra, said in (([], "--resume"), (["--resume", "--image_size=48x64"], "image_hw")):
+        with pytest.raises(SystemExit) as e:
+            R.main([*flags, f"--root={root}", *extra])
+        assert e.value.code == 2 and said in capsys.readouterr().err
+    assert not root.exists() and len(list(kept.glob("seed_*.json"))) == 2  # nothing lost by a refusal
+
+    interrupt_at, calls[:] = None, []
+    R.main([*flags, f"--root={root}", "--resume"])
+    assert calls == [2] and not kept.exists()
+    assert "resuming: 2 episode(s)" in capsys.readouterr().out
+    meta = json.loads((root / "meta" / "psg_recording.json").read_text())
+    assert meta["seeds"] == [0, 1, 2] and meta["resumed_episodes"] == 2
+
+    R.main([*flags, f"--root={tmp_path / 'fresh'}"])
+    resumed, fresh = _load(root, "local/aloha_transfer_cube"), _load(tmp_path / "fresh", "local/aloha_transfer_cube")
+    assert len(resumed) == len(fresh) == 60
+    for i in range(len(fresh)):
+        for key in ("observation.images.top", "observation.state", "action", "episode_index", "frame_index"):
+            assert torch.equal(resumed[i][key], fresh[i][key]), (i, key)

@@ -5,6 +5,8 @@
 Only successful episodes are written (an episode is generated completely in memory first, so a failed or crashed
 episode never reaches the dataset). The success rate is printed and stored in ``meta/psg_recording.json``. The
 dataset is written whole or not at all (lerobot_psg.staging): an error or Ctrl-C leaves ``--root`` as it was.
+The episodes generated so far are kept beside it (lerobot_psg.sim.episode_cache), so the same command with
+``--resume`` continues an interrupted recording instead of starting over.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from lerobot_psg.recording_meta import write_recording_meta
+from lerobot_psg.sim.episode_cache import EpisodeCache
 from lerobot_psg.sim.features import ENV_NAMES, ENV_SPECS, dataset_features, render_size_for
 from lerobot_psg.staging import refuse_existing, staged_dir
 
@@ -132,6 +135,7 @@ def record_dataset(
     env_state: bool = False,
     video: bool = True,
     render_size: int | tuple | str | None = None,
+    resume: bool = False,
 ) -> Path:
     """Record ``num_episodes`` successful episodes of ``env`` into a LeRobotDataset at ``root``; returns ``root``.
 
@@ -142,6 +146,8 @@ def record_dataset(
     measured a visual estimate twice as far off on live frames as on the decoded video of the same states).
     ``render_size`` (ALOHA): render the cameras at that size and area-average them down to ``image_size``; at the
     stock env's 480x640 with ``cheap_shading=False`` the frames are the stock env's as a psg_jepa policy sees them.
+    ``resume``: continue an interrupted recording of the same settings from the episodes it kept beside ``root``
+    (an unfinished recording there is refused without it, so that its episodes are not lost).
     """
     if env not in ENV_SPECS:
         raise ValueError(f"unknown env {env!r}; valid envs: {', '.join(ENV_NAMES)}")
@@ -173,17 +179,47 @@ def record_dataset(
     repo_id = repo_id or f"local/{env}"
     root = Path(root)
     refuse_existing(root, overwrite)
+    # What an episode of a seed depends on: a resumed recording must have generated its kept episodes the same way.
+    settings = {"env": env, "cameras": cameras, "image_hw": image_hw, "cheap_shading": cheap_shading,
+                "episode_length": length, "randomize": randomize, "render_hw": render_hw}
+    cache = EpisodeCache.open(root, settings, resume)
     with staged_dir(root, overwrite) as staging:
         _record_into(staging, root, env, spec, num_episodes, image_hw, cameras, seed_start, last_seed, num_workers,
                      cheap_shading, length, repo_id, randomize, progress, require_success, env_state, video,
-                     render_hw)
+                     render_hw, cache)
+    cache.discard()  # the dataset is complete
     return root
+
+
+def _episodes(jobs: list[tuple], cache: EpisodeCache, num_workers: int):
+    """(seed, episode) in seed order: kept ones from the cache, the others generated (and kept as they arrive)."""
+    todo = [job for job in jobs if job[1] not in cache]
+    pool = None
+    try:
+        if num_workers > 1 and todo:
+            pool = mp.get_context("spawn").Pool(num_workers, initializer=_worker_init)
+            generated = pool.imap(_worker, todo)
+        else:
+            generated = map(_worker, todo)
+        for job in jobs:
+            seed = job[1]
+            if seed in cache:
+                yield seed, cache.load(seed)
+                continue
+            got, ep = next(generated)
+            assert got == seed, (got, seed)
+            cache.save(seed, ep)
+            yield seed, ep
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
 
 
 def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, image_hw: tuple[int, int],
                  cameras: tuple[str, ...], seed_start: int, last_seed: int, num_workers: int, cheap_shading: bool,
                  length: int, repo_id: str, randomize: bool, progress: bool, require_success: bool,
-                 env_state: bool, video: bool = True, render_hw: tuple[int, int] | None = None) -> None:
+                 env_state: bool, video: bool, render_hw: tuple[int, int] | None, cache: EpisodeCache) -> None:
     """Record into `staging`, which becomes `root` once this returns (the metadata written last)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
@@ -198,17 +234,15 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
         robot_type=spec.robot_type,
         use_videos=video,
     )
-    jobs = ((env, s, cameras, image_hw, cheap_shading, length, randomize, render_hw)
-            for s in range(seed_start, last_seed + 1))
+    jobs = [(env, s, cameras, image_hw, cheap_shading, length, randomize, render_hw)
+            for s in range(seed_start, last_seed + 1)]
     n_ok, n_succ, n_tried, seeds_ok, seeds_failed, errors = 0, 0, 0, [], [], {}
+    kept = sum(job[1] in cache for job in jobs)
+    if kept:
+        print(f"[lerobot-psg-record] resuming: {kept} episode(s) kept by the interrupted run in {cache.folder}")
     bar = tqdm(total=num_episodes, desc=f"record {env}", unit="ep", disable=not progress)
-    pool = None
+    results = _episodes(jobs, cache, num_workers)
     try:
-        if num_workers > 1:
-            pool = mp.get_context("spawn").Pool(num_workers, initializer=_worker_init)
-            results = pool.imap(_worker, jobs)
-        else:
-            results = map(_worker, jobs)
         for seed, ep in results:
             n_tried += 1
             n_succ += int(bool(ep.get("success")))
@@ -234,11 +268,10 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
                 break
     finally:
         bar.close()
-        if pool is not None:
-            pool.terminate()
-            pool.join()
+        results.close()  # stops the workers
         ds.finalize()
     if n_ok == 0:
+        cache.discard()  # only failed attempts: nothing worth resuming
         first = next(iter(errors.values()), None)
         raise ValueError(
             f"no episode of {env} was {'successful' if require_success else 'complete'} in {n_tried} attempt(s) "
@@ -267,7 +300,8 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
         "episode_length": length,
         "randomize": randomize,
         "require_success": require_success,
-        "seconds": round(elapsed, 2),
+        "seconds": round(elapsed, 2),  # of the last run only, when it was resumed
+        "resumed_episodes": kept,
     }
     write_recording_meta(staging, meta)
     print(f"[lerobot-psg-record] {env}: {n_ok} episodes written, success rate {rate:.1%} ({n_succ}/{n_tried}), "
@@ -310,6 +344,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--video", nargs="?", const=True, default=True, type=_bool,
                    help="store the frames as AV1 video (default; small) or, with --video=false, as lossless images "
                         "(larger; the frames then equal the env's renders, which lossy video does not)")
+    p.add_argument("--resume", nargs="?", const=True, default=False, type=_bool,
+                   help="continue an interrupted recording of the same command from the episodes it kept in "
+                        "<root>.episodes/ (without it, an unfinished recording there is refused)")
     a = p.parse_args(argv)
     if a.env not in ENV_SPECS:
         p.error(f"unknown env {a.env!r}; valid envs: {', '.join(ENV_NAMES)}")
@@ -332,6 +369,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             env_state=a.env_state,
             video=a.video,
             render_size=a.render_size,
+            resume=a.resume,
         )
     except (ValueError, FileExistsError) as e:
         print(f"lerobot-psg-record: error: {e}", file=sys.stderr)
