@@ -20,6 +20,7 @@ did is appended to <out>/stage_log.jsonl.
 
     python benchmarks/study.py --preset cpu --dry_run    # the stages and their exact commands, nothing run
     python benchmarks/study.py --preset cpu              # run the study, or go on with it
+    python benchmarks/study.py --preset cpu --hours 2.8  # the same within a 2.8 h sitting (no evaluation cut off)
     python benchmarks/study.py --preset cpu --report     # docs/results.md section and docs/img/ plots
     python benchmarks/study.py --preset smoke            # the whole pipeline on tiny settings (minutes)
 """
@@ -333,7 +334,8 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
 
 # --- running -----------------------------------------------------------------------------------------------------
 class StageLog:
-    """<out>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed)."""
+    """<out>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed; with
+    --hours also deferred and stopped)."""
 
     def __init__(self, out: Path, invocation: dict):
         self.path = out / "stage_log.jsonl"
@@ -415,8 +417,20 @@ def loss_terms(stage: Stage, logs: Path) -> dict | None:
     return result
 
 
+def expected_seconds(stage: Stage, preset: dict, history: list[dict]) -> float:
+    """What `stage` should take: the longest finished run of its kind on its dataset in the stage log, else of its
+    kind, else the preset's estimate."""
+    ran = [(e["stage"].split("/"), e["seconds"]) for e in history if e["status"] == "ran" and "seconds" in e]
+    of_kind = [sec for (kind, *rest), sec in ran if kind == stage.kind]
+    same = [sec for (kind, *rest), sec in ran if kind == stage.kind and rest[:1] == [stage.dataset]]
+    return max(same or of_kind or [preset["estimate_s"][stage.kind]])
+
+
 def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
-    """Run `stages` in order; a stage whose inputs (from `every_stage`) are not there yet waits for a later run."""
+    """Run `stages` in order; a stage whose inputs (from `every_stage`) are not there yet waits for a later run.
+    With `a.hours` (the sitting's length) nothing starts after it, and an evaluation, which starts over when it is
+    stopped, starts only if its expected time still fits; a pretraining run or a recording goes on from its
+    checkpoints or kept episodes next time, so it starts while any time is left."""
     os.environ.setdefault("OMP_NUM_THREADS", "1" if PRESETS[a.preset]["device"] == "cpu" else "8")
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -430,6 +444,8 @@ def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
     timings = read_json(logs / "timings.json") or {}
     by_id = {s.id: s for s in every_stage}
     t_start = time.time()
+    deadline = t_start + a.hours * 3600 if getattr(a, "hours", None) else None
+    history = read_stage_log(a.out)
     for stage in stages:
         if stage.done():
             print(f"[study] {stage.id}: done, skipped", flush=True)
@@ -440,6 +456,19 @@ def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
                 print(f"[study] {stage.id}: waiting for {', '.join(waiting)}", flush=True)
                 log.write(stage, "waiting", note=", ".join(waiting))
                 continue
+            if deadline is not None:
+                left = deadline - time.time()
+                if left <= 0:
+                    print(f"[study] the sitting's {a.hours} h are used: stopping before {stage.id}; the same command "
+                          "goes on from here", flush=True)
+                    log.write(stage, "stopped", note="--hours used")
+                    break
+                need = expected_seconds(stage, PRESETS[a.preset], history)
+                if stage.kind in EVAL_JSON and need > left:
+                    print(f"[study] {stage.id}: expected {need / 60:.0f} min, {left / 60:.0f} min left in this "
+                          "sitting: left for the next (an evaluation starts over when stopped)", flush=True)
+                    log.write(stage, "deferred", note=f"expected {need:.0f} s, {left:.0f} s left")
+                    continue
             run_stage(stage, logs, timings, log)
         if stage.kind == "pretrain":
             loss_terms(stage, logs)
@@ -821,6 +850,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--report", action="store_true", help="only write the results section from finished stages")
     ap.add_argument("--stages", default=None, help=f"run only these stage kinds (comma-separated: {', '.join(KINDS)})")
     ap.add_argument("--datasets", default=None, help="run only these datasets (comma-separated)")
+    ap.add_argument("--hours", type=float, default=None,
+                    help="the length of this sitting: start nothing after it, and an evaluation stage (it starts "
+                         "over when stopped) only if its expected time, from the stage log, still fits")
     ap.add_argument("--planners", default=None,
                     help="lerobot-psg-plan planners (gcidm,cem); default: every one the installed CLI offers")
     ap.add_argument("--results_md", type=Path, default=None,

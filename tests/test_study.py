@@ -160,3 +160,35 @@ def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
     assert {s for s, status in rerun.items() if status == "ran"} == reading_it
     assert {status for s, status in rerun.items() if s not in reading_it} == {"skipped"}
     assert study.checkpoint_step(ckpts.parent) == 4
+
+
+def test_a_sitting_defers_an_evaluation_that_would_not_fit_and_stops_when_its_hours_are_used(tmp_path, monkeypatch):
+    """--hours: an evaluation (it starts over when stopped) starts only if its expected time, the longest of its
+    kind in the stage log, fits in what is left; pretraining and recording (resumable) start while time is left."""
+    import argparse
+
+    out = tmp_path / "study"
+    stages = study.build_stages("smoke", out, ["gcidm"])
+    done: set[str] = set()
+    monkeypatch.setattr(study.Stage, "done", lambda self: self.id in done)
+
+    def fake_run(stage, logs, timings, log):  # instant, as if each stage had finished
+        done.add(stage.id)
+        log.write(stage, "ran", 1.0)
+
+    monkeypatch.setattr(study, "run_stage", fake_run)
+    out.mkdir(parents=True)
+    past = {"invocation": "earlier", "stage": "probe/ogbench_cube/s0", "status": "ran", "seconds": 1000.0}
+    (out / "stage_log.jsonl").write_text(json.dumps(past) + "\n")
+    probe = next(s for s in stages if s.kind == "probe" and s.dataset == "aloha_transfer_cube")
+    assert study.expected_seconds(probe, study.PRESETS["smoke"], study.read_stage_log(out)) == 1000.0
+
+    study.run_study(argparse.Namespace(out=out, preset="smoke", hours=0.1), stages, stages)  # 360 s
+    got = {e["stage"]: e["status"] for e in statuses(out)}
+    assert {s.id for s in stages if s.kind == "probe"} == {k for k, v in got.items() if v == "deferred"}
+    assert all(got[s.id] == "ran" for s in stages if s.kind != "probe")  # the smoke estimates fit in 360 s
+
+    done.clear()
+    other = tmp_path / "other"  # a fresh stage log: invocations within one second share an id
+    study.run_study(argparse.Namespace(out=other, preset="smoke", hours=1e-9), stages, stages)
+    assert [(e["stage"], e["status"]) for e in statuses(other)] == [(stages[0].id, "stopped")]
