@@ -16,6 +16,11 @@ on the same `--eval_episodes` episodes of aloha_fast (env seeds `--eval_seed` on
 - `random`: the same head on a frozen randomly initialized encoder (no pretraining; the head gets the whole budget's
   recipe all the same).
 
+`--readout cls` (or `patches`) runs the psg_jepa methods again with the head's visual input read from the encoder
+alone, without the preset's pixel thumbnail: the runs where the encoder decides what the policy knows of the cube.
+They are `<method>_<readout>_s<seed>`, reuse the world model of the same method and seed's preset run when it has
+finished (its pretraining time counts in theirs), and are rows of their own in the table.
+
 No method gets the true cube pose at eval: aloha_fast reports it only with `--env.include_env_state=true`, which the
 eval here never passes, and a checkpoint whose input_features lack it is never fed it.
 
@@ -49,8 +54,9 @@ from pathlib import Path
 import numpy as np
 
 from aloha_eval import lerobot_eval_aloha_fast
-from results_section import git_commit, machine, write_section
+from results_section import busy_cores, git_commit, machine, write_section
 
+from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
 from lerobot_psg.recording_meta import recorded_render_flags
 
@@ -230,13 +236,33 @@ def act_budget_s(a, seed: int) -> float:
     return (a.budget_min or 45.0) * 60
 
 
+def run_name(method: str, seed: int, readout: str | None) -> str:
+    """A run's folder: `psg_s0`, or `psg_cls_s0` for a psg_jepa method with another readout than the preset's."""
+    return f"{method}_s{seed}" if readout is None or method == "act" else f"{method}_{readout}_s{seed}"
+
+
+def encode_section(preset: dict, readout: str | None) -> dict:
+    """The preset's "encode" section (its readout's one home), or the same with `readout` instead."""
+    encode = preset.get("encode", {"visual_readout": "cls"})
+    if readout is None:
+        return encode
+    return {"visual_readout": readout, **({"thumbnail_size": encode.get("thumbnail_size", 32)}
+                                           if readout == "cls_pixels" else {})}
+
+
 def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict:
     episodes = f"--dataset.episodes=[{','.join(map(str, range(a.episodes)))}]"
     data = [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={a.root}", episodes]
     common = ["--policy.device=cpu", "--wandb.enable=false", f"--seed={seed}"]
     times = {}
     wm = run_dir / "world_model"
-    if method == "random":
+    base = a.out / run_name(method, seed, None)
+    if a.readout is not None and (base / "result.json").is_file():  # the same encoder: pretrained once
+        encoder = base / "world_model" / "checkpoints" / ("000000" if method == "random" else "last") / \
+            "pretrained_model"
+        times["pretrain"] = json.loads((base / "result.json").read_text())["seconds"]["pretrain"]
+        print(f"[policy_vs_act] {run_dir.name}: the encoder of {base.name} ({encoder})", flush=True)
+    elif method == "random":
         t0 = time.time()
         encoder = save_random_encoder(a, seed, wm, preset["pretrain"])
         times["pretrain"] = time.time() - t0
@@ -246,7 +272,7 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
                                         *common, f"--output_dir={wm}"], run_dir / "pretrain.log")
         encoder = wm / "checkpoints" / "last" / "pretrained_model"
     encoded = run_dir / "data_encoded"
-    encode_flags, readout_flags = readout_flags_of(preset.get("encode", {"visual_readout": "cls"}))
+    encode_flags, readout_flags = readout_flags_of(encode_section(preset, a.readout))
     times["encode"] = run_logged([BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags,
                                   *data, f"--output_root={encoded}", "--overwrite"], run_dir / "encode.log")
     head = run_dir / "policy"
@@ -254,7 +280,8 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
                                  f"--dataset.repo_id={REPO_ID}_encoded", f"--dataset.root={encoded}",
                                  *preset["train"], *readout_flags, *common, f"--output_dir={head}"],
                                 run_dir / "train.log")
-    return {"checkpoint": str(head / "checkpoints" / "last" / "pretrained_model"), "seconds": times}
+    return {"checkpoint": str(head / "checkpoints" / "last" / "pretrained_model"), "seconds": times,
+            "readout": encode_section(preset, a.readout)["visual_readout"], "encoder": str(encoder)}
 
 
 def run_act(a, seed: int, run_dir: Path) -> dict:
@@ -275,7 +302,7 @@ def run_act(a, seed: int, run_dir: Path) -> dict:
 
 
 def one_run(a, method: str, seed: int, preset: dict) -> dict:
-    run_dir = a.out / f"{method}_s{seed}"
+    run_dir = a.out / run_name(method, seed, a.readout)
     result_file = run_dir / "result.json"
     if result_file.is_file():
         return json.loads(result_file.read_text())
@@ -284,8 +311,9 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
 
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
-    print(f"[policy_vs_act] {method} seed {seed} ...", flush=True)
-    started = dict(machine=machine(), commit=git_commit(), date=time.strftime("%Y-%m-%d %H:%M"))  # runs span sittings
+    print(f"[policy_vs_act] {run_dir.name} ...", flush=True)
+    started = dict(machine=machine(), commit=git_commit(), date=time.strftime("%Y-%m-%d %H:%M"),  # runs span sittings
+                   busy_cores_at_start=busy_cores())  # other work on the machine: its wall times would say little
     res = run_act(a, seed, run_dir) if method == "act" else run_psg_jepa(a, method, seed, run_dir, preset)
     hw = tuple(int(x) for x in a.image_hw.split("x"))
     t0 = time.time()
@@ -295,9 +323,9 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
     res.update(method=method, seed=seed, **ev, eval_seconds=round(time.time() - t0, 1),
                train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,
                budget_min=round(res["budget_s"] / 60, 1) if "budget_s" in res else None, episodes=a.episodes,
-               eval_episodes=a.eval_episodes, **started)
+               eval_episodes=a.eval_episodes, **started, busy_cores_at_end=busy_cores())
     result_file.write_text(json.dumps(res, indent=2))
-    print(f"[policy_vs_act] {method} seed {seed}: success {ev['success_rate']:.2f}", flush=True)
+    print(f"[policy_vs_act] {run_dir.name}: success {ev['success_rate']:.2f}", flush=True)
     return res
 
 
@@ -310,22 +338,32 @@ def report(a) -> None:
     rows = [json.loads(p.read_text()) for p in sorted(a.out.glob("*_s*/result.json"))]
     if not rows:
         raise SystemExit(f"no finished runs under {a.out}")
+    preset_readout = encode_section(json.loads(a.preset.read_text()), None)["visual_readout"]
+    for r in rows:  # runs from before readouts were recorded used the preset's
+        r.setdefault("readout", None if r["method"] == "act" else preset_readout)
+    groups = sorted({(r["method"], r["readout"]) for r in rows},
+                    key=lambda g: (g[1] not in (None, preset_readout), METHODS.index(g[0]), str(g[1])))
     lines = ["| method | seeds | success (mean ± std) | mean max reward | train wall time | eval wall time | "
              "parameters (trainable) |", "|---|---|---|---|---|---|---|"]
-    fig, ax = plt.subplots(figsize=(5, 3))
-    for i, method in enumerate(m for m in METHODS if any(r["method"] == m for r in rows)):
-        rs = [r for r in rows if r["method"] == method]
+    fig, ax = plt.subplots(figsize=(1.3 * len(groups) + 1, 3))
+    labels = []
+    for i, (method, readout) in enumerate(groups):
+        rs = [r for r in rows if (r["method"], r["readout"]) == (method, readout)]
         s = np.array([r["success_rate"] for r in rs])
         name = {"act": "ACT (backbone from scratch)", "random": "psg_jepa, random-init encoder"}.get(
             method, f"psg_jepa, {method} encoder")
+        other = readout not in (None, preset_readout)
+        if other:
+            name += f", head's visual input: `{readout}` only (no thumbnail)"
+        labels.append(f"{method}\n{readout}" if other else method)
         lines.append(f"| {name} | {len(rs)} | {s.mean():.2f} ± {s.std():.2f} | "
                      f"{np.mean([r['avg_max_reward'] for r in rs]):.2f} | "
                      f"{np.mean([r['train_seconds'] for r in rs]) / 60:.0f} min | "
                      f"{np.mean([r['eval_seconds'] for r in rs]) / 60:.0f} min | "
                      f"{rs[0]['params'] / 1e6:.1f} M ({rs[0]['trainable_params'] / 1e6:.1f} M) |")
-        ax.bar(i, s.mean(), color="tab:blue" if method != "act" else "tab:gray")
+        ax.bar(i, s.mean(), color="tab:gray" if method == "act" else "tab:orange" if other else "tab:blue")
         ax.scatter([i] * len(s), s, color="black", zorder=3, s=12)
-        ax.set_xticks(list(range(i + 1)), [m for m in METHODS if any(r["method"] == m for r in rows)][: i + 1])
+    ax.set_xticks(list(range(len(groups))), labels, fontsize=8)
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1)
     act_budgets = [r["budget_min"] for r in rows if r["method"] == "act" and r.get("budget_min")]
@@ -345,9 +383,15 @@ def report(a) -> None:
                 f"the preset's steps whatever the time." if act_steps else "")
     machines = sorted({json.dumps({k: v for k, v in r["machine"].items() if k != "load_average_1min"}, sort_keys=True)
                        for r in rows if "machine" in r})
-    unrecorded = [f"{r['method']}_s{r['seed']}" for r in rows if "machine" not in r]
+    unrecorded = [run_name(r["method"], r["seed"], None) for r in rows if "machine" not in r]
+    # A run beside other work has wall times that say little (its success does not depend on them).
+    busy = [f"{run_name(r['method'], r['seed'], None if r['readout'] == preset_readout else r['readout'])} "
+            f"({max(r.get('busy_cores_at_start') or 0, r.get('busy_cores_at_end') or 0):.1f} cores busy)"
+            for r in rows if max(r.get("busy_cores_at_start") or 0, r.get("busy_cores_at_end") or 0) > 0.5]
     where = ("Machine: " + "; ".join(f"`{m}`" for m in machines) + "." if machines else "") + (
-        f" Runs that predate recording their machine: {', '.join(unrecorded)}." if unrecorded else "")
+        f" Runs that predate recording their machine: {', '.join(unrecorded)}." if unrecorded else "") + (
+        f" Runs with other work on the machine at their start or end (their wall times are not comparable): "
+        f"{', '.join(busy)}." if busy else "")
     when = sorted({f"{r['date']} ({r['commit']})" for r in rows if "date" in r})
     body = "\n".join([
         f"Generated by `python benchmarks/policy_vs_act.py --report` on {time.strftime('%Y-%m-%d')} (commit {commit}) "
@@ -376,6 +420,8 @@ def main() -> None:
     p.add_argument("--eval_seed", type=int, default=1000)
     p.add_argument("--preset", type=Path, default=PRESET)
     p.add_argument("--out", type=Path, default=Path("outputs/policy_vs_act"))
+    p.add_argument("--readout", default=None, choices=VISUAL_READOUTS,
+                   help="the psg_jepa head's visual input, instead of the preset's (runs <method>_<readout>_s<seed>)")
     p.add_argument("--report", action="store_true", help="only write the table and plot of the finished runs")
     a = p.parse_args()
     if a.report:
@@ -383,6 +429,8 @@ def main() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MUJOCO_GL", "egl")
     preset = json.loads(a.preset.read_text())
+    if a.readout == encode_section(preset, None)["visual_readout"]:
+        a.readout = None  # the preset's own: the main runs
     a.episodes = a.episodes or preset["record"]["num_episodes"]
     a.image_hw = a.image_hw or "x".join(map(str, preset["record"]["image_size"]))
     unknown = sorted(set(a.methods.split(",")) - set(METHODS))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import platform
 import subprocess
+import time
 from importlib import metadata
 from pathlib import Path
 
@@ -40,6 +41,24 @@ def git_commit(short: bool = True) -> str:
     commit = subprocess.run(args, capture_output=True, text=True).stdout.strip() or "unknown"
     dirty = subprocess.run(["git", "-C", str(REPO), "diff", "--quiet", "HEAD", "--"], capture_output=True).returncode
     return commit + ("+dirty" if dirty == 1 else "")
+
+
+def busy_cores(seconds: float = 1.0) -> float | None:
+    """How many cores were busy over the next `seconds` (Linux /proc/stat; None elsewhere). Sampled while the
+    benchmark itself runs nothing, it is the other work on the machine (a 1-minute load average still counts the
+    benchmark's own stage that just ended)."""
+    def jiffies() -> tuple[int, int]:
+        fields = [int(x) for x in open("/proc/stat").readline().split()[1:]]
+        idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+        return sum(fields) - idle, sum(fields)
+
+    try:
+        busy0, total0 = jiffies()
+        time.sleep(seconds)
+        busy1, total1 = jiffies()
+    except (OSError, ValueError, IndexError):
+        return None
+    return round((busy1 - busy0) / max(total1 - total0, 1) * (os.cpu_count() or 1), 2)
 
 
 def machine() -> dict:

@@ -181,12 +181,53 @@ def test_report_says_act_trains_on_the_copy(tmp_path, monkeypatch):
         (tmp_path / "runs" / f"{method}_s0").mkdir(parents=True)
         (tmp_path / "runs" / f"{method}_s0" / "result.json").write_text(json.dumps(dict(method=method, **common,
                                                                                         **extra)))
-    pva.report(type("A", (), {"out": tmp_path / "runs"})())
+    args = type("A", (), {"out": tmp_path / "runs", "preset": pva.PRESET})()
+    pva.report(args)
     assert "ACT trains on a copy of them without it (`/x/act_demos`)" in written["body"]
     assert "ACT reached 500 steps" in written["body"]
     assert 'Machine: `{"cpus": 2}`.' in written["body"]  # without the load, which is not the machine
     assert "predate recording their machine: act_s0" in written["body"] and "d (abc)" in written["body"]
     runs["act"].update(env_state_removed=False)
     (tmp_path / "runs" / "act_s0" / "result.json").write_text(json.dumps(dict(method="act", **common, **runs["act"])))
-    pva.report(type("A", (), {"out": tmp_path / "runs"})())
+    pva.report(args)
     assert "The demos have no observation.environment_state" in written["body"]
+    assert "other work on the machine" not in written["body"]
+
+    # A run with another readout is a row of its own, after the preset's rows; one timed beside other work says so.
+    (tmp_path / "runs" / "psg_cls_s0").mkdir()
+    (tmp_path / "runs" / "psg_cls_s0" / "result.json").write_text(json.dumps(dict(
+        method="psg", readout="cls", **{**common, "success_rate": 0.25}, busy_cores_at_start=1.0,
+        busy_cores_at_end=0.0)))
+    pva.report(args)
+    table = [line for line in written["body"].splitlines() if line.startswith("| psg_jepa")]
+    assert table[0].startswith("| psg_jepa, psg encoder | 1 | 0.50")
+    assert table[1].startswith("| psg_jepa, psg encoder, head's visual input: `cls` only (no thumbnail) | 1 | 0.25")
+    assert "other work on the machine at their start or end" in written["body"]
+    assert "psg_cls_s0 (1.0 cores busy)" in written["body"]
+
+
+def test_a_readout_run_reuses_the_encoder_of_the_preset_run(tmp_path, monkeypatch):
+    preset = json.loads(pva.PRESET.read_text())
+    assert pva.encode_section(preset, None) == preset["encode"]
+    assert pva.encode_section(preset, "cls") == {"visual_readout": "cls"}
+    assert pva.run_name("psg", 1, None) == "psg_s1" and pva.run_name("psg", 1, "cls") == "psg_cls_s1"
+    assert pva.run_name("act", 1, "cls") == "act_s1"  # ACT has no readout: the same run
+
+    base = tmp_path / "psg_s0"
+    base.mkdir()
+    (base / "result.json").write_text(json.dumps({"seconds": {"pretrain": 600.0, "encode": 1, "train": 2}}))
+    commands = []
+
+    def fake_run(cmd, log, timeout=None):
+        commands.append([str(c) for c in cmd])
+        return 5.0
+
+    a = type("A", (), {"episodes": 3, "root": tmp_path / "demos", "out": tmp_path, "readout": "cls"})()
+    monkeypatch.setattr(pva, "run_logged", fake_run)
+    res = pva.run_psg_jepa(a, "psg", 0, tmp_path / "psg_cls_s0", preset)
+    encoder = str(base / "world_model" / "checkpoints" / "last" / "pretrained_model")
+    assert [Path(c[0]).name for c in commands] == ["lerobot-psg-encode", "lerobot-train"]  # no pretraining
+    assert f"--encoder={encoder}" in commands[0] and "--visual_readout=cls" in commands[0]
+    assert not any(c.startswith("--thumbnail_size") for c in commands[0])
+    assert "--policy.visual_readout=cls" in commands[1] and f"--policy.encoder_path={encoder}" in commands[1]
+    assert res["seconds"] == {"pretrain": 600.0, "encode": 5.0, "train": 5.0} and res["readout"] == "cls"
