@@ -92,8 +92,9 @@ PRESETS: dict[str, dict] = {
         "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
         # Seconds per stage, for the dry run's estimate: pretrain is docs/scaling.md's step time; data is section 7's
         # recording rate (200 demos in 742 s, 2 workers) and a 3-episode OGBench timing here (6.6 s per episode,
-        # 1 worker); the evaluations are guesses, not measured at this scale.
-        "estimate_s": {"data": 1300, "pretrain": 1140, "probe": 900, "rollout": 300, "plan": 1500},
+        # 1 worker); the evaluations are seed 0's own stages (stage_log.jsonl of 2026-12-15: probes 653-811 s,
+        # rollouts 79-91 s, plan 4599 s). --hours reads the stage log's own times where it has them.
+        "estimate_s": {"data": 1300, "pretrain": 1140, "probe": 900, "rollout": 300, "plan": 4600},
     },
     "gpu": {
         "description": "LeWM scale on one GPU: 224 px ViT-tiny (model_size=lewm), batch 128, LeWM's optimizer",
@@ -670,6 +671,14 @@ def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
                     f"training episodes** (Table 3; mean ± std over {len(runs)} world-model seed(s), "
                     f"{len(runs[0]['goal_instances'])} goal instances, max {cfg['max_steps']} env steps):", "",
                     md_table(["Planner epochs", *epochs], rows), ""]
+        out += offline_mse_table(p, gcidm, epochs, fractions, len(runs), verdicts)
+        successes = [v for g in gcidm for cells in g.values() for cell in cells.values() for e in cell.values()
+                     for v in e["success"]] + [r["results"]["random_policy"]["mean"] for r in runs
+                                               if r["results"].get("random_policy")]
+        if successes and max(successes) == 0:
+            out += ["Every GC-IDM planner, and the random policy, reached **0%** of the goals: success sits at the "
+                    "floor for every encoder at this scale, so it separates none of them. The held-out action error "
+                    "above is the measurement that does.", ""]
         full = str(max(float(f) for f in fractions))
         series = {}
         for label in p["encoders"]:
@@ -701,7 +710,38 @@ def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
         settings = runs[0]["config"].get("cem", {})
         out += [f"**CEM over each world model's predictor** (LeWM's planner; settings {settings}; mean ± std over "
                 f"world-model seeds):", "", md_table(["Encoder", "success (%)", "planning ms per env step"], rows), ""]
+        if all(max(c["success"]) == 0 for per in cem for c in per.values() if c.get("success")):
+            out += ["CEM, too, reached 0% of the goals with every world model.", ""]
     return out
+
+
+def offline_mse_table(p, gcidm: list[dict], epochs: list[str], fractions: list[str], n_runs: int,
+                      verdicts: dict) -> list[str]:
+    """The GC-IDM planners' action error on the held-out episodes (hindsight goals, normalized actions): offline,
+    it reads how well each encoder's latents determine the action to a goal, also where closed-loop success is 0."""
+    rows, stats = [], {}
+    for label in p["encoders"]:
+        if not any(label in g for g in gcidm):
+            continue
+        row = [label]
+        for frac in fractions:
+            for e in epochs:
+                vals = [np.mean(g[label][str(float(frac))][e]["offline_mse"]) for g in gcidm
+                        if label in g and g[label][str(float(frac))][e].get("offline_mse")]
+                stats[label, frac, e] = mean_std(vals)
+                row.append(fmt(stats[label, frac, e], 3))
+        rows.append(row)
+    if not rows:
+        return []
+    for frac in fractions:
+        for e in epochs:
+            if ("psg", frac, e) in stats and ("lewm", frac, e) in stats:
+                compare(f"GC-IDM held-out action MSE, {100 * float(frac):g}% data, {e} epochs",
+                        stats["psg", frac, e], stats["lewm", frac, e], False, verdicts)
+    header = ["Encoder", *[f"{100 * float(f):g}% data, {e} epochs" for f in fractions for e in epochs]]
+    return [f"**GC-IDM held-out action MSE** (lower is better; the planner's action for a hindsight goal from the "
+            f"same held-out episode, normalized units; mean ± std over {n_runs} world-model seed(s)):", "",
+            md_table(header, rows), ""]
 
 
 def ablation_section(p, stages, rel) -> list[str]:
