@@ -335,6 +335,7 @@ def report(a) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    commit = git_commit()  # before the plot is written: the tree it is generated from
     rows = [json.loads(p.read_text()) for p in sorted(a.out.glob("*_s*/result.json"))]
     if not rows:
         raise SystemExit(f"no finished runs under {a.out}")
@@ -372,7 +373,6 @@ def report(a) -> None:
     fig.tight_layout()
     plot = REPO / "docs" / "policy_vs_act.png"
     fig.savefig(plot, dpi=120)
-    commit = git_commit()
     removed = [r["act_root"] for r in rows if r["method"] == "act" and r.get("env_state_removed")]
     env_state = (f"The demos have observation.environment_state (the true cube pose; psg_jepa may learn it as a "
                  f"training label), which ACT would read as an input: ACT trains on a copy of them without it "
