@@ -258,9 +258,11 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
     wm = run_dir / "world_model"
     base = a.out / run_name(method, seed, None)
     if a.readout is not None and (base / "result.json").is_file():  # the same encoder: pretrained once
-        encoder = base / "world_model" / "checkpoints" / ("000000" if method == "random" else "last") / \
-            "pretrained_model"
-        times["pretrain"] = json.loads((base / "result.json").read_text())["seconds"]["pretrain"]
+        done = json.loads((base / "result.json").read_text())
+        # Runs record their encoder; those from before that have it where run_psg_jepa wrote it.
+        encoder = Path(done.get("encoder") or base / "world_model" / "checkpoints" /
+                       ("000000" if method == "random" else "last") / "pretrained_model")
+        times["pretrain"] = done["seconds"]["pretrain"]
         print(f"[policy_vs_act] {run_dir.name}: the encoder of {base.name} ({encoder})", flush=True)
     elif method == "random":
         t0 = time.time()
@@ -336,7 +338,7 @@ def report(a) -> None:
     import matplotlib.pyplot as plt
 
     commit = git_commit()  # before the plot is written: the tree it is generated from
-    rows = [json.loads(p.read_text()) for p in sorted(a.out.glob("*_s*/result.json"))]
+    rows = [{**json.loads(p.read_text()), "run": p.parent.name} for p in sorted(a.out.glob("*_s*/result.json"))]
     if not rows:
         raise SystemExit(f"no finished runs under {a.out}")
     preset_readout = encode_section(json.loads(a.preset.read_text()), None)["visual_readout"]
@@ -383,11 +385,10 @@ def report(a) -> None:
                 f"the preset's steps whatever the time." if act_steps else "")
     machines = sorted({json.dumps({k: v for k, v in r["machine"].items() if k != "load_average_1min"}, sort_keys=True)
                        for r in rows if "machine" in r})
-    unrecorded = [run_name(r["method"], r["seed"], None) for r in rows if "machine" not in r]
+    unrecorded = [r["run"] for r in rows if "machine" not in r]
     # A run beside other work has wall times that say little (its success does not depend on them).
-    busy = [f"{run_name(r['method'], r['seed'], None if r['readout'] == preset_readout else r['readout'])} "
-            f"({max(r.get('busy_cores_at_start') or 0, r.get('busy_cores_at_end') or 0):.1f} cores busy)"
-            for r in rows if max(r.get("busy_cores_at_start") or 0, r.get("busy_cores_at_end") or 0) > 0.5]
+    busiest = {r["run"]: max(r.get("busy_cores_at_start") or 0, r.get("busy_cores_at_end") or 0) for r in rows}
+    busy = [f"{run} ({cores:.1f} cores busy)" for run, cores in busiest.items() if cores > 0.5]
     where = ("Machine: " + "; ".join(f"`{m}`" for m in machines) + "." if machines else "") + (
         f" Runs that predate recording their machine: {', '.join(unrecorded)}." if unrecorded else "") + (
         f" Runs with other work on the machine at their start or end (their wall times are not comparable): "

@@ -648,34 +648,25 @@ def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
     out = []
     gcidm = [r["results"].get("encoders") or {} for r in runs]
     if any(gcidm):
+        labels = [label for label in p["encoders"] if any(label in g for g in gcidm)]
+        rnd = [r["results"]["random_policy"]["mean"] for r in runs if r["results"].get("random_policy")]
+        success = {(label, frac, e): gcidm_stat(gcidm, label, frac, e, "success")
+                   for label in labels for frac in fractions for e in epochs}
         for frac in fractions:
-            rows = []
-            for label in p["encoders"]:
-                if not any(label in g for g in gcidm):
-                    continue
-                row = [label]
-                for e in epochs:
-                    vals = [np.mean(g[label][str(float(frac))][e]["success"]) for g in gcidm
-                            if label in g and g[label][str(float(frac))][e]["success"]]
-                    row.append(fmt(mean_std(vals), 1, 100))
-                rows.append(row)
-            rnd = [r["results"]["random_policy"]["mean"] for r in runs if r["results"].get("random_policy")]
+            rows = [[label, *[fmt(success[label, frac, e], 1, 100) for e in epochs]] for label in labels]
             if rnd:
                 rows.append(["random policy", *[fmt(mean_std(rnd), 1, 100)] * len(epochs)])
             for e in epochs:
-                stat = {lab: mean_std([np.mean(g[lab][str(float(frac))][e]["success"]) for g in gcidm if lab in g
-                                       and g[lab][str(float(frac))][e]["success"]]) for lab in ("psg", "lewm")}
-                compare(f"GC-IDM success, {100 * float(frac):g}% data, {e} epochs", stat["psg"], stat["lewm"], True,
-                        verdicts)
+                compare(f"GC-IDM success, {100 * float(frac):g}% data, {e} epochs",
+                        gcidm_stat(gcidm, "psg", frac, e, "success"), gcidm_stat(gcidm, "lewm", frac, e, "success"),
+                        True, verdicts)
             out += [f"**GC-IDM success rate (%) on {DATASET_NAMES.get(env, env)}, {100 * float(frac):g}% of the "
                     f"training episodes** (Table 3; mean ± std over {len(runs)} world-model seed(s), "
                     f"{len(runs[0]['goal_instances'])} goal instances, max {cfg['max_steps']} env steps):", "",
                     md_table(["Planner epochs", *epochs], rows), ""]
-        out += offline_mse_table(p, gcidm, epochs, fractions, len(runs), verdicts)
-        successes = [v for g in gcidm for cells in g.values() for cell in cells.values() for e in cell.values()
-                     for v in e["success"]] + [r["results"]["random_policy"]["mean"] for r in runs
-                                               if r["results"].get("random_policy")]
-        if successes and max(successes) == 0:
+        out += offline_mse_table(gcidm, labels, epochs, fractions, len(runs), verdicts)
+        measured = [m for m, _, n in success.values() if n] + rnd
+        if measured and max(measured) == 0:
             out += ["Every GC-IDM planner, and the random policy, reached **0%** of the goals: success sits at the "
                     "floor for every encoder at this scale, so it separates none of them. The held-out action error "
                     "above is the measurement that does.", ""]
@@ -715,29 +706,27 @@ def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
     return out
 
 
-def offline_mse_table(p, gcidm: list[dict], epochs: list[str], fractions: list[str], n_runs: int,
+def gcidm_stat(gcidm: list[dict], label: str, frac: str, epochs: str, metric: str) -> tuple[float, float, int]:
+    """One GC-IDM cell's `metric` (success, offline_mse), each world-model seed's planner seeds averaged: mean ± std
+    over the world-model seeds that have it."""
+    cells = [g[label][str(float(frac))][epochs].get(metric) for g in gcidm if label in g]
+    return mean_std([np.mean(c) for c in cells if c])
+
+
+def offline_mse_table(gcidm: list[dict], labels: list[str], epochs: list[str], fractions: list[str], n_runs: int,
                       verdicts: dict) -> list[str]:
     """The GC-IDM planners' action error on the held-out episodes (hindsight goals, normalized actions): offline,
     it reads how well each encoder's latents determine the action to a goal, also where closed-loop success is 0."""
-    rows, stats = [], {}
-    for label in p["encoders"]:
-        if not any(label in g for g in gcidm):
-            continue
-        row = [label]
+    if not labels:
+        return []
+    rows = [[label, *[fmt(gcidm_stat(gcidm, label, frac, e, "offline_mse"), 3) for frac in fractions for e in epochs]]
+            for label in labels]
+    if {"psg", "lewm"} <= set(labels):
         for frac in fractions:
             for e in epochs:
-                vals = [np.mean(g[label][str(float(frac))][e]["offline_mse"]) for g in gcidm
-                        if label in g and g[label][str(float(frac))][e].get("offline_mse")]
-                stats[label, frac, e] = mean_std(vals)
-                row.append(fmt(stats[label, frac, e], 3))
-        rows.append(row)
-    if not rows:
-        return []
-    for frac in fractions:
-        for e in epochs:
-            if ("psg", frac, e) in stats and ("lewm", frac, e) in stats:
                 compare(f"GC-IDM held-out action MSE, {100 * float(frac):g}% data, {e} epochs",
-                        stats["psg", frac, e], stats["lewm", frac, e], False, verdicts)
+                        gcidm_stat(gcidm, "psg", frac, e, "offline_mse"),
+                        gcidm_stat(gcidm, "lewm", frac, e, "offline_mse"), False, verdicts)
     header = ["Encoder", *[f"{100 * float(f):g}% data, {e} epochs" for f in fractions for e in epochs]]
     return [f"**GC-IDM held-out action MSE** (lower is better; the planner's action for a hindsight goal from the "
             f"same held-out episode, normalized units; mean ± std over {n_runs} world-model seed(s)):", "",

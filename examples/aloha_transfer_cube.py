@@ -162,7 +162,8 @@ def main() -> None:
         h, w = rec["image_size"]
         run([BIN / "lerobot-psg-record", f"--env={preset['env']}",
              f"--num_episodes={a.episodes or rec['num_episodes']}", f"--root={data}", f"--image_size={h}x{w}",
-             f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}", "--overwrite", "--resume",
+             f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}",
+             "--overwrite", "--resume",  # a recording killed mid-way goes on from the episodes it kept
              *(["--env_state"] if rec.get("env_state") else []),
              *(["--video=false"] if rec.get("video") is False else []),  # "video": false -> lossless frames
              *(["--cheap_shading=false"] if rec.get("cheap_shading") is False else []),  # shadows, multisampling

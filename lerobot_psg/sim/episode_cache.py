@@ -33,9 +33,8 @@ class EpisodeCache:
     """One ``seed_NNNN.json`` per finished episode (its success, reward, ...) and, when it has frames, a
     ``seed_NNNN.npz`` beside it. The json is written last, so its presence means the episode is complete."""
 
-    def __init__(self, folder: Path, settings: dict):
+    def __init__(self, folder: Path):
         self.folder = Path(folder)
-        self.settings = settings
 
     @classmethod
     def open(cls, root: Path, settings: dict, resume: bool) -> EpisodeCache:
@@ -62,16 +61,13 @@ class EpisodeCache:
         else:
             folder.mkdir(parents=True)
             _write_atomic(saved, json.dumps(settings, indent=2).encode())
-        return cls(folder, settings)
+        return cls(folder)
 
     def _stem(self, seed: int) -> Path:
         return self.folder / f"seed_{seed:04d}"
 
     def __contains__(self, seed: int) -> bool:
         return self._stem(seed).with_suffix(".json").is_file()
-
-    def __len__(self) -> int:
-        return len(list(self.folder.glob("seed_*.json")))
 
     def save(self, seed: int, episode: dict) -> None:
         if "error" in episode:  # a crash may not happen again: it is retried on resume
