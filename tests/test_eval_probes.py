@@ -86,6 +86,27 @@ def test_target_specs_parse_and_reject_garbage():
         parse_targets("no equals sign")
     with pytest.raises(ValueError, match="bad indices"):
         parse_targets("X=observation.state[a:b]")
+    with pytest.raises(ValueError, match="angle multiple"):
+        parse_targets("X=cs0:observation.ee_yaw")
+
+
+def test_an_angle_target_modulo_a_half_turn_gives_the_same_values_to_yaw_and_yaw_plus_pi():
+    yaw = np.array([[0.3], [0.3 + np.pi], [0.3 + np.pi / 2], [-2.0]])
+
+    class Table:
+        def column(self, key):
+            assert key == "observation.ee_yaw"
+            return yaw
+
+    (half_turn,) = parse_targets("Rot=cs2:observation.ee_yaw")
+    assert half_turn.angle_multiple == 2 and not half_turn.delta
+    v = half_turn.values(Table())
+    assert v.shape == (4, 2)
+    np.testing.assert_allclose(v[0], v[1], atol=1e-6)  # a half turn apart: the same image, the same target
+    np.testing.assert_allclose(v[2], -v[0], atol=1e-6)  # a quarter turn apart: opposite
+    np.testing.assert_allclose(v[3], [np.cos(-4.0), np.sin(-4.0)], atol=1e-6)
+    plain = Target("Yaw", "observation.ee_yaw").values(Table())
+    assert not np.allclose(plain[0], plain[1])
 
 
 def test_pair_positions_never_cross_episodes_and_pair_targets_line_up():
@@ -122,7 +143,7 @@ def test_recorded_datasets_get_the_named_default_groups():
         # Recorded without --env_state, the object pose target is skipped, and nothing else.
         table.features = {k: v for k, v in feats.items() if k != "observation.environment_state"}
         single, _, _ = resolve_targets(table, f"local/{env}", "auto", None, None)
-        expected = [n for n, (key, _) in PROBE_TARGETS[env].items() if key != "observation.environment_state"]
+        expected = [n for n, (key, *_) in PROBE_TARGETS[env].items() if key != "observation.environment_state"]
         assert [t.name for t in single] == expected
     # Any other dataset: generic groups from its own keys.
     table.root, feats = Path("/data/other"), {"observation.state": {"dtype": "float32", "shape": [3]},

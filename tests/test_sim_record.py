@@ -53,7 +53,7 @@ def test_tiny_aloha_dataset(tiny_aloha):
 def test_probe_targets_point_at_dataset_keys():
     for env, groups in {**PROBE_TARGETS, **PAIR_TARGETS}.items():
         feats = dataset_features(env, (8, 8), ENV_SPECS[env].cameras[:1], env_state=True)
-        for group, (key, idx) in groups.items():
+        for group, (key, idx, *_) in groups.items():
             assert key in feats, (env, group, key)
             if idx is not None:
                 assert max(idx) < feats[key]["shape"][0]

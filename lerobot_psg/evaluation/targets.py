@@ -4,6 +4,8 @@ Spec strings, as the CLI takes them, separated by ';':
   ``Name=key``            every dimension of `key`
   ``Name=key[0:7]``       a slice;  ``Name=key[0,3,5]`` a list of indices
   ``Name=d:key[...]``     pairwise only: the change key[t+s] - key[t] instead of the values key[t..t+s-1]
+  ``Name=cs2:key[...]``   angles (radians) read as cos and sin of m times each, here m = 2: an angle whose image
+                          repeats every 1/m of a turn (a two-finger gripper after half a turn) is readable only so
 Named defaults for the recorded sim datasets come from `lerobot_psg.sim.features` (PROBE_TARGETS/PAIR_TARGETS).
 """
 
@@ -25,19 +27,24 @@ class Target:
     key: str
     indices: tuple[int, ...] | None = None  # None: all dimensions
     delta: bool = False  # pairwise: key[t+s] - key[t]
+    # > 0: the selected columns are angles, read as [cos(m a), sin(m a)] (an image that repeats every 1/m turn)
+    angle_multiple: int = 0
 
     def values(self, table: FrameTable) -> np.ndarray:
         col = table.column(self.key)
-        if self.indices is None:
-            return col
-        bad = [i for i in self.indices if not 0 <= i < col.shape[1]]
-        if bad:
-            raise IndexError(f"target {self.name!r}: indices {bad} out of range for {self.key!r} of size "
-                             f"{col.shape[1]} (valid 0..{col.shape[1] - 1})")
-        return col[:, list(self.indices)]
+        if self.indices is not None:
+            bad = [i for i in self.indices if not 0 <= i < col.shape[1]]
+            if bad:
+                raise IndexError(f"target {self.name!r}: indices {bad} out of range for {self.key!r} of size "
+                                 f"{col.shape[1]} (valid 0..{col.shape[1] - 1})")
+            col = col[:, list(self.indices)]
+        if self.angle_multiple:
+            a = self.angle_multiple * col.astype(np.float64)
+            col = np.concatenate([np.cos(a), np.sin(a)], axis=1).astype(np.float32)
+        return col
 
 
-_SPEC = re.compile(r"^\s*([^=]+?)\s*=\s*(d:)?\s*([^\[\]\s]+)\s*(?:\[([^\]]*)\])?\s*$")
+_SPEC = re.compile(r"^\s*([^=]+?)\s*=\s*(d:|cs\d+:)?\s*([^\[\]\s]+)\s*(?:\[([^\]]*)\])?\s*$")
 
 
 def parse_targets(spec: str) -> list[Target]:
@@ -46,9 +53,13 @@ def parse_targets(spec: str) -> list[Target]:
         m = _SPEC.match(part)
         if not m:
             raise ValueError(f"cannot parse probe target {part!r}; expected 'Name=key', 'Name=key[0:7]', "
-                             "'Name=key[0,2]' or (pairwise) 'Name=d:key[...]'")
-        name, delta, key, idx = m.groups()
-        out.append(Target(name, key, _parse_indices(idx, part), bool(delta)))
+                             "'Name=key[0,2]', 'Name=cs2:key[...]' (cos/sin of 2x an angle) or (pairwise) "
+                             "'Name=d:key[...]'")
+        name, prefix, key, idx = m.groups()
+        multiple = int(prefix[2:-1]) if prefix and prefix.startswith("cs") else 0
+        if prefix and prefix.startswith("cs") and multiple < 1:
+            raise ValueError(f"bad angle multiple in {part!r}: use cs1:, cs2:, ... (cos/sin of m times the angle)")
+        out.append(Target(name, key, _parse_indices(idx, part), prefix == "d:", multiple))
     return out
 
 
@@ -67,7 +78,9 @@ def _parse_indices(idx: str | None, part: str) -> tuple[int, ...] | None:
 
 
 def _from_sim_table(table: dict) -> list[Target]:
-    return [Target(name, key, None if idx is None else tuple(int(i) for i in idx)) for name, (key, idx) in table.items()]
+    """Targets from a features.py table: name -> (key, indices) or (key, indices, angle multiple)."""
+    return [Target(name, entry[0], None if entry[1] is None else tuple(int(i) for i in entry[1]),
+                   angle_multiple=entry[2] if len(entry) > 2 else 0) for name, entry in table.items()]
 
 
 OPTIONAL_TARGET_KEY = "observation.environment_state"  # LeRobot's OBS_ENV_STATE

@@ -23,6 +23,9 @@ OGBENCH_JOINTS = [
     "wrist_3",
 ]
 OGBENCH_CAMERAS = ("front",)  # OGBench's own pixel camera ("front_pixels")
+# The Robotiq two-finger gripper looks the same after half a turn about its axis, so an image fixes its yaw only
+# modulo pi: the orientation an image can show is (cos 2 yaw, sin 2 yaw) (docs/results.md, the study's reading).
+OGBENCH_GRIPPER_YAW_SYMMETRY = 2
 
 FETCH_ARM_JOINTS = [
     "shoulder_pan",
@@ -152,8 +155,9 @@ ENV_NAMES = tuple(ENV_SPECS)
 # Which observation.state entries are arm joint angles (for Delta q).
 JOINT_INDICES: dict[str, list[int]] = {k: list(v.joint_indices) for k, v in ENV_SPECS.items()}
 
-# probe group -> (dataset key, indices or None = all). Single-frame targets.
-PROBE_TARGETS: dict[str, dict[str, tuple[str, list[int] | None]]] = {
+# probe group -> (dataset key, indices or None = all[, m: read the angles as cos/sin of m times each]).
+# Single-frame targets.
+PROBE_TARGETS: dict[str, dict[str, tuple]] = {
     "aloha_transfer_cube": {
         "joint_pos": ("observation.state", ALOHA_ARM_JOINT_IDX),
         "ee_pos": ("observation.ee_pos", None),
@@ -166,6 +170,7 @@ PROBE_TARGETS: dict[str, dict[str, tuple[str, list[int] | None]]] = {
         "ee_pos": ("observation.ee_pos", None),
         "ee_yaw": ("observation.ee_yaw", None),
         "ee_rot": ("observation.ee_yaw_cs", None),
+        "ee_rot_mod_half_turn": ("observation.ee_yaw", None, OGBENCH_GRIPPER_YAW_SYMMETRY),
         "gripper": ("observation.gripper", None),
         "object_pos": ("observation.object_pos", None),
     },
