@@ -2,17 +2,27 @@
 
 The writer fills a fresh folder beside the destination; only once everything is written, metadata included, does it
 take the destination's place. An error, Ctrl-C or a crashed writer leaves the destination as it was: absent, or the
-old dataset when overwriting. (Only a SIGKILL can leave a hidden `.<name>.*.partial` folder beside it, never a
-half-written dataset under the name itself.)
+old dataset when overwriting. Only a SIGKILL can leave the hidden `.<name>.*.partial` folder beside it (never a
+half-written dataset under the name itself); the next write to the same name removes such a folder once the process
+that made it is gone.
 """
 
 from __future__ import annotations
 
+import logging
+import os
 import shutil
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
+
+logger = logging.getLogger(__name__)
+
+WRITER_PID = "writer.pid"  # in the staging folder: the process writing it
+# A folder without a pid file this young may be one whose writer has not written its pid yet.
+_PID_GRACE_S = 60.0
 
 
 def refuse_existing(root: Path, overwrite: bool) -> None:
@@ -27,8 +37,10 @@ def staged_dir(root: Path, overwrite: bool) -> Iterator[Path]:
     root = Path(root)
     refuse_existing(root, overwrite)
     root.parent.mkdir(parents=True, exist_ok=True)
+    remove_abandoned_partials(root)
     holder = Path(tempfile.mkdtemp(prefix=f".{root.name}.", suffix=".partial", dir=root.parent))
     try:
+        (holder / WRITER_PID).write_text(str(os.getpid()))
         staged = holder / root.name
         yield staged
         if not staged.is_dir():
@@ -40,3 +52,28 @@ def staged_dir(root: Path, overwrite: bool) -> Iterator[Path]:
         staged.rename(root)
     finally:
         shutil.rmtree(holder, ignore_errors=True)
+
+
+def remove_abandoned_partials(root: Path) -> list[Path]:
+    """Remove the staging folders of `root` whose writer no longer runs (killed by SIGKILL); keep live writers'."""
+    removed = []
+    for holder in Path(root).parent.glob(f".{Path(root).name}.*.partial"):
+        if holder.is_dir() and not _writer_alive(holder):
+            shutil.rmtree(holder, ignore_errors=True)
+            logger.warning("removed %s, left by a writer that was killed before it finished", holder)
+            removed.append(holder)
+    return removed
+
+
+def _writer_alive(holder: Path) -> bool:
+    try:
+        pid = int((holder / WRITER_PID).read_text())
+    except (OSError, ValueError):
+        return time.time() - holder.stat().st_mtime < _PID_GRACE_S
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
