@@ -227,13 +227,34 @@ def act_demos(root: Path, out: Path) -> Path:
     return view
 
 
-def act_budget_s(a, seed: int) -> float:
-    """Equal wall-clock budget: ACT trains as long as the psg run of the same seed took for its whole pipeline
-    (pretrain + encode + train), or --budget_min when given or when no psg run has finished."""
+BUSY_CORES = 0.5  # more other work than this at a run's start or end: its wall times are not comparable
+
+
+def busiest(result: dict) -> float:
+    """The most cores other work kept busy at the run's start or end (0 for runs that predate recording it)."""
+    return max(result.get("busy_cores_at_start") or 0, result.get("busy_cores_at_end") or 0)
+
+
+def act_budget_s(a, seed: int) -> tuple[float, str]:
+    """Equal wall-clock budget, and where it came from: ACT trains as long as the psg run of the same seed took for
+    its whole pipeline (pretrain + encode + train), or --budget_min when given or when no psg run has finished.
+    A psg run timed beside other work (its success does not depend on it, its time does) gives no budget: then
+    the mean of the psg runs timed on an idle machine does, and without one the benchmark stops and asks."""
+    if a.budget_min is not None:
+        return a.budget_min * 60, "--budget_min"
     psg = a.out / f"psg_s{seed}" / "result.json"
-    if a.budget_min is None and psg.is_file():
-        return json.loads(psg.read_text())["train_seconds"]
-    return (a.budget_min or 45.0) * 60
+    if not psg.is_file():
+        return 45.0 * 60, "the 45-minute default (no psg run of this seed)"
+    res = json.loads(psg.read_text())
+    if busiest(res) <= BUSY_CORES:
+        return res["train_seconds"], f"psg_s{seed}'s pipeline"
+    idle = {f.parent.name: json.loads(f.read_text()) for f in sorted(a.out.glob("psg_s*/result.json"))}
+    idle = {name: r["train_seconds"] for name, r in idle.items() if busiest(r) <= BUSY_CORES}
+    if not idle:
+        raise SystemExit(f"psg_s{seed} was timed with {busiest(res):.1f} cores of other work busy, so its pipeline "
+                         f"time is no budget for ACT, and no psg run was timed on an idle machine. Run ACT with "
+                         f"--budget_min set to the idle pipeline time, or rerun psg_s{seed} on an idle machine.")
+    return float(np.mean(list(idle.values()))), f"the mean pipeline of {', '.join(idle)} (timed idle)"
 
 
 def run_name(method: str, seed: int, readout: str | None) -> str:
@@ -294,13 +315,13 @@ def run_act(a, seed: int, run_dir: Path) -> dict:
            episodes, "--policy.pretrained_backbone_weights=null", "--policy.device=cpu", "--policy.push_to_hub=false",
            "--wandb.enable=false", f"--seed={seed}", "--steps=1000000", f"--save_freq={a.act_save_freq}",
            "--log_freq=50", f"--num_workers={a.act_workers}", f"--output_dir={out}"]
-    budget = act_budget_s(a, seed)
+    budget, budget_from = act_budget_s(a, seed)
     seconds = run_logged(cmd, run_dir / "train.log", timeout=budget)
     ckpt = last_complete_checkpoint(out)
     if ENV_STATE in json.loads((ckpt / "config.json").read_text())["input_features"]:
         raise SystemExit(f"{ckpt} reads {ENV_STATE} as an input; ACT must train on demos without it")
     return {"checkpoint": str(ckpt), "seconds": {"train": seconds}, "act_steps": int(ckpt.parent.name),
-            "budget_s": round(budget, 1), "act_root": str(demos), "env_state_removed": demos != a.root}
+            "budget_s": round(budget, 1), "budget_from": budget_from, "act_root": str(demos), "env_state_removed": demos != a.root}
 
 
 def one_run(a, method: str, seed: int, preset: dict) -> dict:
@@ -383,12 +404,13 @@ def report(a) -> None:
     act_steps = [r["act_steps"] for r in rows if r["method"] == "act"]
     act_note = (f" ACT reached {', '.join(map(str, act_steps))} steps (batch 8) in its budget; psg_jepa's runs take "
                 f"the preset's steps whatever the time." if act_steps else "")
+    act_note += "".join(f" {r['run']}'s budget: {r['budget_min']} min, {r['budget_from']}." for r in rows
+                        if r["method"] == "act" and r.get("budget_from", "").startswith("the mean"))
     machines = sorted({json.dumps({k: v for k, v in r["machine"].items() if k != "load_average_1min"}, sort_keys=True)
                        for r in rows if "machine" in r})
     unrecorded = [r["run"] for r in rows if "machine" not in r]
     # A run beside other work has wall times that say little (its success does not depend on them).
-    busiest = {r["run"]: max(r.get("busy_cores_at_start") or 0, r.get("busy_cores_at_end") or 0) for r in rows}
-    busy = [f"{run} ({cores:.1f} cores busy)" for run, cores in busiest.items() if cores > 0.5]
+    busy = [f"{r['run']} ({busiest(r):.1f} cores busy)" for r in rows if busiest(r) > BUSY_CORES]
     where = ("Machine: " + "; ".join(f"`{m}`" for m in machines) + "." if machines else "") + (
         f" Runs that predate recording their machine: {', '.join(unrecorded)}." if unrecorded else "") + (
         f" Runs with other work on the machine at their start or end (their wall times are not comparable): "
@@ -398,7 +420,8 @@ def report(a) -> None:
         f"Generated by `python benchmarks/policy_vs_act.py --report` on {time.strftime('%Y-%m-%d')} (commit {commit}) "
         f"from {len(rows)} finished runs under `{a.out}`: {rows[0]['episodes']} demos, a "
         f"{budget} training budget for ACT (by default the psg run's whole pipeline time of the same seed: "
-        f"pretrain + encode + train), `lerobot-eval` on {rows[0]['eval_episodes']} aloha_fast episodes (seeds from "
+        f"pretrain + encode + train; when that run was timed beside other work, the mean of the psg runs timed on "
+        f"an idle machine), `lerobot-eval` on {rows[0]['eval_episodes']} aloha_fast episodes (seeds from "
         f"1000). {env_state}{act_note}", "", where.strip() + (f" Runs started: {', '.join(when)}." if when else ""),
         "", *lines, "", "![policy vs ACT](policy_vs_act.png)"])
     write_section(SECTION, "psg_jepa vs ACT at equal budget", body)

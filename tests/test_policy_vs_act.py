@@ -231,3 +231,24 @@ def test_a_readout_run_reuses_the_encoder_of_the_preset_run(tmp_path, monkeypatc
     assert not any(c.startswith("--thumbnail_size") for c in commands[0])
     assert "--policy.visual_readout=cls" in commands[1] and f"--policy.encoder_path={encoder}" in commands[1]
     assert res["seconds"] == {"pretrain": 600.0, "encode": 5.0, "train": 5.0} and res["readout"] == "cls"
+
+
+def test_act_budget_comes_from_an_idle_psg_run_never_from_one_timed_beside_other_work(tmp_path):
+    from types import SimpleNamespace
+
+    def psg_run(seed, seconds, busy_start, busy_end=0.0):
+        d = tmp_path / f"psg_s{seed}"
+        d.mkdir()
+        (d / "result.json").write_text(json.dumps({"train_seconds": seconds, "busy_cores_at_start": busy_start,
+                                                   "busy_cores_at_end": busy_end}))
+
+    a = SimpleNamespace(out=tmp_path, budget_min=None)
+    assert pva.act_budget_s(a, 0) == (45.0 * 60, "the 45-minute default (no psg run of this seed)")
+    psg_run(1, 2400.0, busy_start=1.0)  # beside a job that kept a core busy
+    with pytest.raises(SystemExit, match="--budget_min"):
+        pva.act_budget_s(a, 1)
+    psg_run(0, 2000.0, busy_start=None)  # predates the busy record: counted as idle, as the report does
+    psg_run(2, 2200.0, busy_start=0.1, busy_end=0.9)  # busy at its end
+    assert pva.act_budget_s(a, 0) == (2000.0, "psg_s0's pipeline")
+    assert pva.act_budget_s(a, 1) == (2000.0, "the mean pipeline of psg_s0 (timed idle)")
+    assert pva.act_budget_s(SimpleNamespace(out=tmp_path, budget_min=30.0), 1) == (1800.0, "--budget_min")
