@@ -36,6 +36,7 @@ import shlex
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -335,8 +336,8 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
 
 # --- running -----------------------------------------------------------------------------------------------------
 class StageLog:
-    """<out>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed; with
-    --hours also deferred and stopped)."""
+    """<out>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed, busy (run
+    by another invocation at that moment); with --hours also deferred and stopped)."""
 
     def __init__(self, out: Path, invocation: dict):
         self.path = out / "stage_log.jsonl"
@@ -359,6 +360,21 @@ class StageLog:
 def read_stage_log(out: Path) -> list[dict]:
     path = out / "stage_log.jsonl"
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+
+
+@contextmanager
+def stage_lock(logs: Path, stage: Stage):
+    """Yields whether this invocation holds the stage: two invocations on one --out (the main run and one with
+    --stages, say) never run a stage at once. The OS releases the lock when its process ends, however it ends."""
+    import fcntl
+
+    with open(logs / f"{stage.log_name.removesuffix('.log')}.lock", "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        yield True
 
 
 def run_stage(stage: Stage, logs: Path, timings: dict, log: StageLog) -> None:
@@ -470,7 +486,15 @@ def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
                           "sitting: left for the next (an evaluation starts over when stopped)", flush=True)
                     log.write(stage, "deferred", note=f"expected {need:.0f} s, {left:.0f} s left")
                     continue
-            run_stage(stage, logs, timings, log)
+            with stage_lock(logs, stage) as ours:
+                if not ours:
+                    print(f"[study] {stage.id}: another invocation is running it, skipped", flush=True)
+                    log.write(stage, "busy", note="run by another invocation")
+                    continue
+                if stage.done():  # finished by another invocation meanwhile
+                    log.write(stage, "skipped")
+                    continue
+                run_stage(stage, logs, timings, log)
         if stage.kind == "pretrain":
             loss_terms(stage, logs)
     print(f"[study] this invocation: {time.time() - t_start:.0f} s; report with: python benchmarks/study.py "

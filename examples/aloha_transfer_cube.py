@@ -95,7 +95,12 @@ def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
         returncode = proc.wait()
     # Saved beside the logs, so a rerun after an interruption still reports the stages finished before it.
     timings[stage] = round(time.time() - t0, 1)
-    (log.parent / "timings.json").write_text(json.dumps(timings, indent=2))
+    path = log.parent / "timings.json"
+    # Merged with the file: another run writing the same folder (a study run with --stages) may have added stages.
+    timings.update({**(json.loads(path.read_text()) if path.is_file() else {}), stage: timings[stage]})
+    partial = path.with_suffix(f".{os.getpid()}.partial")
+    partial.write_text(json.dumps(timings, indent=2))
+    partial.replace(path)
     if returncode != 0:
         tail = log.read_text().splitlines()[-25:]
         raise SystemExit(f"[{stage}] failed (exit {returncode}); last lines of {log}:\n" + "\n".join(tail))

@@ -192,3 +192,31 @@ def test_a_sitting_defers_an_evaluation_that_would_not_fit_and_stops_when_its_ho
     other = tmp_path / "other"  # a fresh stage log: invocations within one second share an id
     study.run_study(argparse.Namespace(out=other, preset="smoke", hours=1e-9), stages, stages)
     assert [(e["stage"], e["status"]) for e in statuses(other)] == [(stages[0].id, "stopped")]
+
+
+def test_two_runs_writing_one_folder_keep_each_others_stage_timings(tmp_path):
+    """A study run with --stages beside the main one: each writes its own stage's time and keeps the other's."""
+    from aloha_transfer_cube import run
+
+    main, side = {}, {}  # what each process read at its start: nothing yet
+    run([sys.executable, "-c", "pass"], tmp_path / "a.log", main, "pretrain/x")
+    run([sys.executable, "-c", "pass"], tmp_path / "b.log", side, "probe/y")
+    run([sys.executable, "-c", "pass"], tmp_path / "c.log", main, "pretrain/z")
+    on_disk = json.loads((tmp_path / "timings.json").read_text())
+    assert sorted(on_disk) == ["pretrain/x", "pretrain/z", "probe/y"] and on_disk == main
+    assert not list(tmp_path.glob("*.partial"))
+
+
+def test_a_stage_another_invocation_is_running_is_skipped_not_run_twice(tmp_path):
+    import fcntl
+
+    out = tmp_path / "study"
+    (out / "logs").mkdir(parents=True)
+    (stage,) = [s for s in study.build_stages("smoke", out, ["gcidm"]) if s.id == "data/ogbench_cube"]
+    with open(out / "logs" / "data.ogbench_cube.lock", "w") as held:  # as the other invocation's run_study holds it
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
+        assert [(e["stage"], e["status"]) for e in statuses(out)] == [("data/ogbench_cube", "busy")]
+        assert not stage.output.exists() and not (out / "logs" / stage.log_name).exists()
+    with study.stage_lock(out / "logs", stage) as ours:  # released: the next invocation may take it
+        assert ours
