@@ -25,7 +25,8 @@ No method gets the true cube pose at eval: aloha_fast reports it only with `--en
 eval here never passes, and a checkpoint whose input_features lack it is never fed it.
 
 Each (method, seed) is one folder under `--out` with `result.json`; a finished run is skipped, so the study goes on
-where it stopped when the same command is rerun. `--report` writes the table and the plot into docs/results.md
+where it stopped when the same command is rerun; with `--hours H` (the sitting's length) a run starts only if the
+longest finished run of its method still fits, since a stopped run starts over. `--report` writes the table and the plot into docs/results.md
 (between the policy_vs_act markers) from whatever runs are finished. Time it on an otherwise idle machine.
 
 The demos are recorded as the main job records them (its preset's `record`: lossless frames with the cube pose):
@@ -257,6 +258,27 @@ def act_budget_s(a, seed: int) -> tuple[float, str]:
     return float(np.mean(list(idle.values()))), f"the mean pipeline of {', '.join(idle)} (timed idle)"
 
 
+def expected_run_s(a, method: str) -> float | None:
+    """A run's expected wall time (training + eval): the longest finished run of the same method and readout."""
+    pattern = f"{method}_s*" if a.readout is None or method == "act" else f"{method}_{a.readout}_s*"
+    times = [r["train_seconds"] + r["eval_seconds"] for f in a.out.glob(f"{pattern}/result.json")
+             for r in [json.loads(f.read_text())]]
+    return max(times) if times else None
+
+
+def fits_in_sitting(a, method: str, seed: int, deadline: float | None) -> bool:
+    """With --hours: start a run (it starts over when stopped) only if its expected time still fits."""
+    if deadline is None or (a.out / run_name(method, seed, a.readout) / "result.json").is_file():
+        return True
+    left, need = deadline - time.time(), expected_run_s(a, method)
+    if left > 0 and (need is None or need <= left):
+        return True
+    print(f"[policy_vs_act] {run_name(method, seed, a.readout)}: expected "
+          f"{'?' if need is None else f'{need / 60:.0f}'} min, {max(left, 0) / 60:.0f} min left in this sitting: "
+          "left for the next (the same command goes on from it)", flush=True)
+    return False
+
+
 def run_name(method: str, seed: int, readout: str | None) -> str:
     """A run's folder: `psg_s0`, or `psg_cls_s0` for a psg_jepa method with another readout than the preset's."""
     return f"{method}_s{seed}" if readout is None or method == "act" else f"{method}_{readout}_s{seed}"
@@ -447,6 +469,9 @@ def main() -> None:
     p.add_argument("--readout", default=None, choices=VISUAL_READOUTS,
                    help="the psg_jepa head's visual input, instead of the preset's (runs <method>_<readout>_s<seed>)")
     p.add_argument("--report", action="store_true", help="only write the table and plot of the finished runs")
+    p.add_argument("--hours", type=float, default=None,
+                   help="the length of this sitting: a run (it starts over when stopped) starts only if the longest "
+                        "finished run of its method still fits in what is left")
     a = p.parse_args()
     if a.report:
         return report(a)
@@ -465,9 +490,11 @@ def main() -> None:
     seeds = [int(s) for s in a.seeds.split(",")]
     if "act" in a.methods.split(",") and any(not (a.out / f"act_s{s}" / "result.json").is_file() for s in seeds):
         act_demos(a.root, a.out)  # up front: a problem with ACT's copy shows before the psg runs' hours
+    deadline = time.time() + a.hours * 3600 if a.hours else None
     for seed in seeds:
         for method in a.methods.split(","):
-            one_run(a, method, seed, preset)
+            if fits_in_sitting(a, method, seed, deadline):
+                one_run(a, method, seed, preset)
     report(a)
 
 

@@ -252,3 +252,23 @@ def test_act_budget_comes_from_an_idle_psg_run_never_from_one_timed_beside_other
     assert pva.act_budget_s(a, 0) == (2000.0, "psg_s0's pipeline")
     assert pva.act_budget_s(a, 1) == (2000.0, "the mean pipeline of psg_s0 (timed idle)")
     assert pva.act_budget_s(SimpleNamespace(out=tmp_path, budget_min=30.0), 1) == (1800.0, "--budget_min")
+
+
+def test_a_sitting_starts_a_run_only_if_the_longest_finished_run_of_its_method_fits(tmp_path, capsys):
+    import time
+    from types import SimpleNamespace
+
+    for name, seconds in {"psg_s0": 2000.0, "psg_s1": 2600.0, "psg_cls_s0": 500.0}.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "result.json").write_text(json.dumps({"train_seconds": seconds, "eval_seconds": 300.0}))
+    a = SimpleNamespace(out=tmp_path, readout=None)
+    now = time.time()
+    assert pva.expected_run_s(a, "psg") == 2900.0 and pva.expected_run_s(a, "lewm") is None
+    assert pva.fits_in_sitting(a, "psg", 2, None)  # no --hours: everything runs
+    assert pva.fits_in_sitting(a, "psg", 2, now + 3000)
+    assert not pva.fits_in_sitting(a, "psg", 2, now + 2800)
+    assert "psg_s2: expected 48 min" in capsys.readouterr().out
+    assert pva.fits_in_sitting(a, "psg", 1, now - 10)  # finished: returned from its result, whatever the time
+    assert pva.fits_in_sitting(a, "lewm", 0, now + 60) and not pva.fits_in_sitting(a, "lewm", 0, now - 1)
+    cls = SimpleNamespace(out=tmp_path, readout="cls")  # the readout runs are timed on their own
+    assert pva.expected_run_s(cls, "psg") == 800.0 and pva.fits_in_sitting(cls, "psg", 1, now + 900)
