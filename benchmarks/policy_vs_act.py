@@ -26,8 +26,8 @@ eval here never passes, and a checkpoint whose input_features lack it is never f
 
 Each (method, seed) is one folder under `--out` with `result.json`; a finished run is skipped, so the study goes on
 where it stopped when the same command is rerun; with `--hours H` (the sitting's length) a run starts only if the
-longest finished run of its method still fits, since a stopped run starts over. `--report` writes the table and the plot into docs/results.md
-(between the policy_vs_act markers) from whatever runs are finished. Time it on an otherwise idle machine.
+longest finished run of its method still fits, since a stopped run starts over. `--report` writes the table and the
+plot into docs/results.md (between the policy_vs_act markers) from whatever runs are finished. Time it on an otherwise idle machine.
 
 The demos are recorded as the main job records them (its preset's `record`: lossless frames with the cube pose):
 
@@ -343,7 +343,8 @@ def run_act(a, seed: int, run_dir: Path) -> dict:
     if ENV_STATE in json.loads((ckpt / "config.json").read_text())["input_features"]:
         raise SystemExit(f"{ckpt} reads {ENV_STATE} as an input; ACT must train on demos without it")
     return {"checkpoint": str(ckpt), "seconds": {"train": seconds}, "act_steps": int(ckpt.parent.name),
-            "budget_s": round(budget, 1), "budget_from": budget_from, "act_root": str(demos), "env_state_removed": demos != a.root}
+            "budget_s": round(budget, 1), "budget_from": budget_from, "act_root": str(demos),
+            "env_state_removed": demos != a.root}
 
 
 def one_run(a, method: str, seed: int, preset: dict) -> dict:
