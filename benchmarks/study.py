@@ -16,7 +16,8 @@ Every stage is one call of the project's own CLIs, printed before it runs:
 
 A finished stage is skipped, so the same command run again goes on where it stopped (over several sittings); a
 pretraining run stopped mid-way resumes from its last checkpoint with LeRobot's --resume. What each invocation
-did is appended to <out>/stage_log.jsonl.
+did is appended to <out>/stage_log.jsonl. A second invocation on the same --out (one with --stages, on the core
+the first leaves idle) may run beside it: a stage is locked while it runs, and the other skips it as busy.
 
     python benchmarks/study.py --preset cpu --dry_run    # the stages and their exact commands, nothing run
     python benchmarks/study.py --preset cpu              # run the study, or go on with it
