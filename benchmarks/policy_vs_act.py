@@ -27,7 +27,9 @@ eval here never passes, and a checkpoint whose input_features lack it is never f
 Each (method, seed) is one folder under `--out` with `result.json`; a finished run is skipped, so the study goes on
 where it stopped when the same command is rerun; with `--hours H` (the sitting's length) a run starts only if the
 longest finished run of its method still fits, since a stopped run starts over. `--report` writes the table and the
-plot into docs/results.md (between the policy_vs_act markers) from whatever runs are finished. Time it on an otherwise idle machine.
+plot into docs/results.md (between the policy_vs_act markers) from whatever runs are finished. Time ACT on an
+otherwise idle machine: it trains for a wall-clock budget; the psg_jepa runs take their preset's steps whatever
+the time, so their success may be measured beside other work (the report names such runs).
 
 The demos are recorded as the main job records them (its preset's `record`: lossless frames with the cube pose):
 
@@ -228,6 +230,11 @@ def act_demos(root: Path, out: Path) -> Path:
     return view
 
 
+def finished_runs(out: Path, pattern: str = "*_s*") -> list[dict]:
+    """The results of the finished runs whose folder matches `pattern`, each with its folder name as "run"."""
+    return [{**json.loads(p.read_text()), "run": p.parent.name} for p in sorted(out.glob(f"{pattern}/result.json"))]
+
+
 BUSY_CORES = 0.5  # more other work than this at a run's start or end: its wall times are not comparable
 
 
@@ -243,14 +250,14 @@ def act_budget_s(a, seed: int) -> tuple[float, str]:
     the mean of the psg runs timed on an idle machine does, and without one the benchmark stops and asks."""
     if a.budget_min is not None:
         return a.budget_min * 60, "--budget_min"
-    psg = a.out / f"psg_s{seed}" / "result.json"
-    if not psg.is_file():
+    psg = finished_runs(a.out, run_name("psg", seed, None))
+    if not psg:
         return 45.0 * 60, "the 45-minute default (no psg run of this seed)"
-    res = json.loads(psg.read_text())
+    (res,) = psg
     if busiest(res) <= BUSY_CORES:
-        return res["train_seconds"], f"psg_s{seed}'s pipeline"
-    idle = {f.parent.name: json.loads(f.read_text()) for f in sorted(a.out.glob("psg_s*/result.json"))}
-    idle = {name: r["train_seconds"] for name, r in idle.items() if busiest(r) <= BUSY_CORES}
+        return res["train_seconds"], f"{res['run']}'s pipeline"
+    idle = {r["run"]: r["train_seconds"] for r in finished_runs(a.out, run_name("psg", "*", None))
+            if busiest(r) <= BUSY_CORES}
     if not idle:
         raise SystemExit(f"psg_s{seed} was timed with {busiest(res):.1f} cores of other work busy, so its pipeline "
                          f"time is no budget for ACT, and no psg run was timed on an idle machine. Run ACT with "
@@ -260,9 +267,7 @@ def act_budget_s(a, seed: int) -> tuple[float, str]:
 
 def expected_run_s(a, method: str) -> float | None:
     """A run's expected wall time (training + eval): the longest finished run of the same method and readout."""
-    pattern = f"{method}_s*" if a.readout is None or method == "act" else f"{method}_{a.readout}_s*"
-    times = [r["train_seconds"] + r["eval_seconds"] for f in a.out.glob(f"{pattern}/result.json")
-             for r in [json.loads(f.read_text())]]
+    times = [r["train_seconds"] + r["eval_seconds"] for r in finished_runs(a.out, run_name(method, "*", a.readout))]
     return max(times) if times else None
 
 
@@ -279,8 +284,9 @@ def fits_in_sitting(a, method: str, seed: int, deadline: float | None) -> bool:
     return False
 
 
-def run_name(method: str, seed: int, readout: str | None) -> str:
-    """A run's folder: `psg_s0`, or `psg_cls_s0` for a psg_jepa method with another readout than the preset's."""
+def run_name(method: str, seed: int | str, readout: str | None) -> str:
+    """A run's folder: `psg_s0`, or `psg_cls_s0` for a psg_jepa method with another readout than the preset's
+    (seed "*": the glob of every seed's)."""
     return f"{method}_s{seed}" if readout is None or method == "act" else f"{method}_{readout}_s{seed}"
 
 
@@ -382,7 +388,7 @@ def report(a) -> None:
     import matplotlib.pyplot as plt
 
     commit = git_commit()  # before the plot is written: the tree it is generated from
-    rows = [{**json.loads(p.read_text()), "run": p.parent.name} for p in sorted(a.out.glob("*_s*/result.json"))]
+    rows = finished_runs(a.out)
     if not rows:
         raise SystemExit(f"no finished runs under {a.out}")
     preset_readout = encode_section(json.loads(a.preset.read_text()), None)["visual_readout"]

@@ -38,6 +38,7 @@ from pathlib import Path
 
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
 from lerobot_psg.recording_meta import recorded_render_flags
+from lerobot_psg.staging import write_atomic
 
 REPO = Path(__file__).resolve().parent.parent
 # The console scripts of this environment (where the plugin is installed); PSG_BIN points elsewhere, e.g. at the
@@ -98,9 +99,7 @@ def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
     path = log.parent / "timings.json"
     # Merged with the file: another run writing the same folder (a study run with --stages) may have added stages.
     timings.update({**(json.loads(path.read_text()) if path.is_file() else {}), stage: timings[stage]})
-    partial = path.with_suffix(f".{os.getpid()}.partial")
-    partial.write_text(json.dumps(timings, indent=2))
-    partial.replace(path)
+    write_atomic(path, json.dumps(timings, indent=2))
     if returncode != 0:
         tail = log.read_text().splitlines()[-25:]
         raise SystemExit(f"[{stage}] failed (exit {returncode}); last lines of {log}:\n" + "\n".join(tail))

@@ -24,10 +24,9 @@ def read_recording_meta(root: str | Path | None) -> dict:
 
 
 def write_recording_meta(root: str | Path, meta: dict) -> None:
-    path = Path(root) / RECORDING_FILE
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(meta, indent=2))
-    tmp.replace(path)  # never a half-written file
+    from lerobot_psg.staging import write_atomic
+
+    write_atomic(Path(root) / RECORDING_FILE, json.dumps(meta, indent=2))  # never a half-written file
 
 
 def recorded_env(root, repo_id: str, known) -> str | None:

@@ -25,6 +25,15 @@ WRITER_PID = "writer.pid"  # in the staging folder: the process writing it
 _PID_GRACE_S = 60.0
 
 
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write a file whole or not at all: a reader never sees it half-written (the temporary name is per process, so
+    two writers of one file never share it)."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+    os.replace(tmp, path)
+
+
 def refuse_existing(root: Path, overwrite: bool) -> None:
     """Checked before any work is done, and again when the staged folder is made."""
     if Path(root).exists() and not overwrite:

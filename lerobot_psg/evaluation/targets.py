@@ -44,7 +44,7 @@ class Target:
         return col
 
 
-_SPEC = re.compile(r"^\s*([^=]+?)\s*=\s*(d:|cs\d+:)?\s*([^\[\]\s]+)\s*(?:\[([^\]]*)\])?\s*$")
+_SPEC = re.compile(r"^\s*([^=]+?)\s*=\s*(d:|cs(\d+):)?\s*([^\[\]\s]+)\s*(?:\[([^\]]*)\])?\s*$")
 
 
 def parse_targets(spec: str) -> list[Target]:
@@ -55,11 +55,10 @@ def parse_targets(spec: str) -> list[Target]:
             raise ValueError(f"cannot parse probe target {part!r}; expected 'Name=key', 'Name=key[0:7]', "
                              "'Name=key[0,2]', 'Name=cs2:key[...]' (cos/sin of 2x an angle) or (pairwise) "
                              "'Name=d:key[...]'")
-        name, prefix, key, idx = m.groups()
-        multiple = int(prefix[2:-1]) if prefix and prefix.startswith("cs") else 0
-        if prefix and prefix.startswith("cs") and multiple < 1:
+        name, prefix, multiple, key, idx = m.groups()
+        if multiple is not None and int(multiple) < 1:
             raise ValueError(f"bad angle multiple in {part!r}: use cs1:, cs2:, ... (cos/sin of m times the angle)")
-        out.append(Target(name, key, _parse_indices(idx, part), prefix == "d:", multiple))
+        out.append(Target(name, key, _parse_indices(idx, part), prefix == "d:", int(multiple or 0)))
     return out
 
 

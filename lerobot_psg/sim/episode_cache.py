@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_psg.staging import write_atomic
+
 SETTINGS_FILE = "settings.json"
 
 
@@ -60,7 +62,7 @@ class EpisodeCache:
                                  f"({said}); rerun with its settings, or delete {folder} to start over")
         else:
             folder.mkdir(parents=True)
-            _write_atomic(saved, json.dumps(settings, indent=2).encode())
+            write_atomic(saved, json.dumps(settings, indent=2).encode())
         return cls(folder)
 
     def _stem(self, seed: int) -> Path:
@@ -79,7 +81,7 @@ class EpisodeCache:
             tmp = self.folder / f"{stem.name}.tmp.npz"
             np.savez(tmp, **{k: np.asarray(v) for k, v in episode["frames"].items()})
             os.replace(tmp, stem.with_suffix(".npz"))
-        _write_atomic(stem.with_suffix(".json"), json.dumps(info).encode())
+        write_atomic(stem.with_suffix(".json"), json.dumps(info).encode())
 
     def load(self, seed: int) -> dict:
         stem = self._stem(seed)
@@ -91,9 +93,3 @@ class EpisodeCache:
 
     def discard(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
