@@ -24,8 +24,9 @@ finished (its pretraining time counts in theirs), and are rows of their own in t
 No method gets the true cube pose at eval: aloha_fast reports it only with `--env.include_env_state=true`, which the
 eval here never passes, and a checkpoint whose input_features lack it is never fed it.
 
-Each (method, seed) is one folder under `--out` with `result.json`; a finished run is skipped, so the study goes on
-where it stopped when the same command is rerun; with `--hours H` (the sitting's length) a run starts only if the
+Each (method, seed) is one folder under `--out` with `result.json`, and the same result is kept in `--records`
+(benchmarks/records/policy_vs_act/<run>.json, committed with the code, so a finished run outlives its outputs on a
+new machine); a finished run is skipped, so the study goes on where it stopped when the same command is rerun; with `--hours H` (the sitting's length) a run starts only if the
 longest finished run of its method still fits, since a stopped run starts over. `--report` writes the table and the
 plot into docs/results.md (between the policy_vs_act markers) from whatever runs are finished. Time ACT on an
 otherwise idle machine: it trains for a wall-clock budget; the psg_jepa runs take their preset's steps whatever
@@ -57,13 +58,13 @@ from pathlib import Path
 import numpy as np
 
 from aloha_eval import lerobot_eval_aloha_fast
-from results_section import busy_cores, git_commit, machine, write_section
+from results_section import REPO, busy_cores, git_commit, machine, shown, write_section
 
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
 from lerobot_psg.recording_meta import recorded_render_flags
+from lerobot_psg.staging import write_atomic
 
-REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 REPO_ID = "local/aloha_transfer_cube"
 PRESET = REPO / "configs" / "policy" / "aloha_transfer_cube_cpu.json"
@@ -230,9 +231,17 @@ def act_demos(root: Path, out: Path) -> Path:
     return view
 
 
-def finished_runs(out: Path, pattern: str = "*_s*") -> list[dict]:
-    """The results of the finished runs whose folder matches `pattern`, each with its folder name as "run"."""
-    return [{**json.loads(p.read_text()), "run": p.parent.name} for p in sorted(out.glob(f"{pattern}/result.json"))]
+def finished_runs(a, pattern: str = "*_s*") -> list[dict]:
+    """The results of the finished runs whose name matches `pattern`, each with its name as "run": those under
+    --out and those only --records still has (their outputs gone with an earlier machine)."""
+    found = {p.stem: p for p in sorted(a.records.glob(f"{pattern}.json"))} if a.records else {}
+    found.update({p.parent.name: p for p in sorted(a.out.glob(f"{pattern}/result.json"))})
+    return [{**json.loads(found[name].read_text()), "run": name} for name in sorted(found)]
+
+
+def finished_result(a, name: str) -> dict | None:
+    runs = finished_runs(a, name)
+    return runs[0] if runs else None
 
 
 BUSY_CORES = 0.5  # more other work than this at a run's start or end: its wall times are not comparable
@@ -250,13 +259,13 @@ def act_budget_s(a, seed: int) -> tuple[float, str]:
     the mean of the psg runs timed on an idle machine does, and without one the benchmark stops and asks."""
     if a.budget_min is not None:
         return a.budget_min * 60, "--budget_min"
-    psg = finished_runs(a.out, run_name("psg", seed, None))
+    psg = finished_runs(a, run_name("psg", seed, None))
     if not psg:
         return 45.0 * 60, "the 45-minute default (no psg run of this seed)"
     (res,) = psg
     if busiest(res) <= BUSY_CORES:
         return res["train_seconds"], f"{res['run']}'s pipeline"
-    idle = {r["run"]: r["train_seconds"] for r in finished_runs(a.out, run_name("psg", "*", None))
+    idle = {r["run"]: r["train_seconds"] for r in finished_runs(a, run_name("psg", "*", None))
             if busiest(r) <= BUSY_CORES}
     if not idle:
         raise SystemExit(f"psg_s{seed} was timed with {busiest(res):.1f} cores of other work busy, so its pipeline "
@@ -267,13 +276,13 @@ def act_budget_s(a, seed: int) -> tuple[float, str]:
 
 def expected_run_s(a, method: str) -> float | None:
     """A run's expected wall time (training + eval): the longest finished run of the same method and readout."""
-    times = [r["train_seconds"] + r["eval_seconds"] for r in finished_runs(a.out, run_name(method, "*", a.readout))]
+    times = [r["train_seconds"] + r["eval_seconds"] for r in finished_runs(a, run_name(method, "*", a.readout))]
     return max(times) if times else None
 
 
 def fits_in_sitting(a, method: str, seed: int, deadline: float | None) -> bool:
     """With --hours: start a run (it starts over when stopped) only if its expected time still fits."""
-    if deadline is None or (a.out / run_name(method, seed, a.readout) / "result.json").is_file():
+    if deadline is None or finished_result(a, run_name(method, seed, a.readout)):
         return True
     left, need = deadline - time.time(), expected_run_s(a, method)
     if left > 0 and (need is None or need <= left):
@@ -306,11 +315,11 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
     times = {}
     wm = run_dir / "world_model"
     base = a.out / run_name(method, seed, None)
-    if a.readout is not None and (base / "result.json").is_file():  # the same encoder: pretrained once
-        done = json.loads((base / "result.json").read_text())
-        # Runs record their encoder; those from before that have it where run_psg_jepa wrote it.
-        encoder = Path(done.get("encoder") or base / "world_model" / "checkpoints" /
-                       ("000000" if method == "random" else "last") / "pretrained_model")
+    done = finished_result(a, base.name) if a.readout is not None else None
+    # Runs record their encoder; those from before that have it where run_psg_jepa wrote it.
+    encoder = Path(done.get("encoder") or base / "world_model" / "checkpoints" /
+                   ("000000" if method == "random" else "last") / "pretrained_model") if done else None
+    if encoder is not None and encoder.is_dir():  # the same encoder: pretrained once (and still on this machine)
         times["pretrain"] = done["seconds"]["pretrain"]
         print(f"[policy_vs_act] {run_dir.name}: the encoder of {base.name} ({encoder})", flush=True)
     elif method == "random":
@@ -356,8 +365,9 @@ def run_act(a, seed: int, run_dir: Path) -> dict:
 def one_run(a, method: str, seed: int, preset: dict) -> dict:
     run_dir = a.out / run_name(method, seed, a.readout)
     result_file = run_dir / "result.json"
-    if result_file.is_file():
-        return json.loads(result_file.read_text())
+    done = finished_result(a, run_dir.name)
+    if done:
+        return done
     if run_dir.exists():  # an interrupted run: start it again from nothing (its stages are not resumable)
         import shutil
 
@@ -376,7 +386,10 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
                train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,
                budget_min=round(res["budget_s"] / 60, 1) if "budget_s" in res else None, episodes=a.episodes,
                eval_episodes=a.eval_episodes, **started, busy_cores_at_end=busy_cores())
-    result_file.write_text(json.dumps(res, indent=2))
+    write_atomic(result_file, json.dumps(res, indent=2))
+    if a.records:
+        a.records.mkdir(parents=True, exist_ok=True)
+        write_atomic(a.records / f"{run_dir.name}.json", json.dumps(res, indent=2) + "\n")
     print(f"[policy_vs_act] {run_dir.name}: success {ev['success_rate']:.2f}", flush=True)
     return res
 
@@ -388,9 +401,9 @@ def report(a) -> None:
     import matplotlib.pyplot as plt
 
     commit = git_commit()  # before the plot is written: the tree it is generated from
-    rows = finished_runs(a.out)
+    rows = finished_runs(a)
     if not rows:
-        raise SystemExit(f"no finished runs under {a.out}")
+        raise SystemExit(f"no finished runs under {a.out} or in {a.records}")
     preset_readout = encode_section(json.loads(a.preset.read_text()), None)["visual_readout"]
     for r in rows:  # runs from before readouts were recorded used the preset's
         r.setdefault("readout", None if r["method"] == "act" else preset_readout)
@@ -447,7 +460,8 @@ def report(a) -> None:
     when = sorted({f"{r['date']} ({r['commit']})" for r in rows if "date" in r})
     body = "\n".join([
         f"Generated by `python benchmarks/policy_vs_act.py --report` on {time.strftime('%Y-%m-%d')} (commit {commit}) "
-        f"from {len(rows)} finished runs under `{a.out}`: {rows[0]['episodes']} demos, a "
+        f"from {len(rows)} finished runs ({f'`{shown(a.records)}`; ' if a.records else ''}outputs under "
+        f"`{shown(a.out)}`): {rows[0]['episodes']} demos, a "
         f"{budget} training budget for ACT (by default the psg run's whole pipeline time of the same seed: "
         f"pretrain + encode + train; when that run was timed beside other work, the mean of the psg runs timed on "
         f"an idle machine), `lerobot-eval` on {rows[0]['eval_episodes']} aloha_fast episodes (seeds from "
@@ -473,6 +487,9 @@ def main() -> None:
     p.add_argument("--eval_seed", type=int, default=1000)
     p.add_argument("--preset", type=Path, default=PRESET)
     p.add_argument("--out", type=Path, default=Path("outputs/policy_vs_act"))
+    p.add_argument("--records", type=Path, default=REPO / "benchmarks" / "records" / "policy_vs_act",
+                   help="where each finished run's result is kept (default: the project's own, committed); a folder "
+                        "of your own runs a comparison of your own from nothing")
     p.add_argument("--readout", default=None, choices=VISUAL_READOUTS,
                    help="the psg_jepa head's visual input, instead of the preset's (runs <method>_<readout>_s<seed>)")
     p.add_argument("--report", action="store_true", help="only write the table and plot of the finished runs")
@@ -492,10 +509,10 @@ def main() -> None:
     unknown = sorted(set(a.methods.split(",")) - set(METHODS))
     if unknown:
         raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
-    a.root, a.out = a.root.resolve(), a.out.resolve()
+    a.root, a.out, a.records = a.root.resolve(), a.out.resolve(), a.records.resolve()
     check_demos(a.root, a.methods.split(","), preset, a.episodes)
     seeds = [int(s) for s in a.seeds.split(",")]
-    if "act" in a.methods.split(",") and any(not (a.out / f"act_s{s}" / "result.json").is_file() for s in seeds):
+    if "act" in a.methods.split(",") and any(not finished_result(a, f"act_s{s}") for s in seeds):
         act_demos(a.root, a.out)  # up front: a problem with ACT's copy shows before the psg runs' hours
     deadline = time.time() + a.hours * 3600 if a.hours else None
     for seed in seeds:

@@ -79,3 +79,11 @@ def machine() -> dict:
     except (OSError, subprocess.TimeoutExpired):
         pass
     return info
+
+
+def shown(path: Path) -> str:
+    """A path as the report prints it: relative to the repository when inside it."""
+    try:
+        return str(path.relative_to(REPO))
+    except ValueError:
+        return str(path)

@@ -15,9 +15,17 @@ Every stage is one call of the project's own CLIs, printed before it runs:
 4. --report  a docs/results.md section between the study's markers, generated from the stages' own JSON outputs
 
 A finished stage is skipped, so the same command run again goes on where it stopped (over several sittings); a
-pretraining run stopped mid-way resumes from its last checkpoint with LeRobot's --resume. What each invocation
-did is appended to <out>/stage_log.jsonl. A second invocation on the same --out (one with --stages, on the core
-the first leaves idle) may run beside it: a stage is locked while it runs, and the other skips it as busy.
+pretraining run stopped mid-way resumes from its last checkpoint with LeRobot's --resume. A second invocation on
+the same --out may run beside it (on the core the first leaves idle): a stage is locked while it runs, and the
+other skips it as busy.
+
+What a finished stage measured is kept apart from its outputs, in --records (for the cpu and gpu presets
+benchmarks/records/study_<preset>/, committed with the code; for smoke <out>/records): one small JSON per stage
+(an evaluation's results and the command and checkpoint steps they came from, a pretraining run's final step and
+loss terms, a recording's episode count), and the invocation and stage logs. The report reads only the records,
+and a finished evaluation stays finished when the checkpoints, data and logs under --out are gone (a new machine,
+a work tree laid anew): the study then records or pretrains again only what an unfinished evaluation still needs.
+To run a study of your own from nothing, give it a --records folder of its own.
 
     python benchmarks/study.py --preset cpu --dry_run    # the stages and their exact commands, nothing run
     python benchmarks/study.py --preset cpu              # run the study, or go on with it
@@ -46,7 +54,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
 from aloha_transfer_cube import checkpoint_step, run, train_stage  # noqa: E402
-from results_section import REPO, RESULTS_MD, git_commit, machine, write_section  # noqa: E402
+from results_section import REPO, RESULTS_MD, git_commit, machine, shown, write_section  # noqa: E402
+
+from lerobot_psg.staging import write_atomic  # noqa: E402
 
 BIN = Path(sys.executable).parent
 KINDS = ("data", "pretrain", "probe", "rollout", "plan")
@@ -167,6 +177,7 @@ PRESETS: dict[str, dict] = {
 }
 # Where each preset's report goes: the smoke run proves nothing, so its section stays beside its outputs.
 REPORT_IN_DOCS = ("cpu", "gpu")
+RECORDS = REPO / "benchmarks" / "records"  # the cpu and gpu presets' records, committed (see the module docstring)
 
 
 @dataclass
@@ -181,28 +192,61 @@ class Stage:
     steps: int | None = None  # pretrain
     needs: list[str] = field(default_factory=list)  # stage ids whose outputs this one reads
     checkpoints: list[Path] = field(default_factory=list)  # eval: the pretraining runs it reads
+    records: Path | None = None  # the study's records folder (see the module docstring)
+    out: Path | None = None  # the study's --out
 
     @property
     def log_name(self) -> str:
         return self.id.replace("/", ".") + ".log"
 
+    @property
+    def record_path(self) -> Path:
+        return self.records / f"{self.id}.json"
+
+    def record(self) -> dict | None:
+        return read_json(self.record_path) if self.records else None
+
     def done(self) -> bool:
+        """Whether this stage's outputs are there for the stages that read them (data, checkpoints), or, for an
+        evaluation, whether its record stands."""
         if self.kind == "data":
             return (self.output / "meta" / "info.json").is_file()
         if self.kind == "pretrain":
             step = checkpoint_step(self.output)
             return step is not None and step >= self.steps
-        if read_json(self.output / EVAL_JSON[self.kind]) is None or self.recorded_cmd() != self.cmd:
-            return False
-        # A checkpoint trained further after this evaluation (a preset with more steps) makes it stale too.
-        made = (self.output / "stage_command.json").stat().st_mtime
-        weights = [c / "checkpoints" / "last" / "pretrained_model" / "model.safetensors" for c in self.checkpoints]
-        return all(not w.is_file() or w.stat().st_mtime <= made for w in weights)
+        rec = self.record()
+        if rec is None or rec.get("cmd") != self.portable(self.cmd):
+            return False  # not run, or run by another preset: stale, not done
+        # A checkpoint trained further after this evaluation (a preset with more steps) makes it stale too; one that
+        # is gone (a new machine) or was trained again to the same step by the same recipe does not.
+        steps = [checkpoint_step(c) for c in self.checkpoints]
+        return all(now is None or now == then for now, then in zip(steps, rec["checkpoint_steps"]))
 
-    def recorded_cmd(self) -> list[str] | None:
-        """The command an evaluation's output came from: a changed preset makes its output stale, not done."""
-        cmd = read_json(self.output / "stage_command.json")
-        return cmd.get("cmd") if cmd else None
+    def finished(self) -> bool:
+        """Whether this stage has run to its end at some time, its outputs kept or not (the report's count)."""
+        if self.done() or self.kind in EVAL_JSON:  # an evaluation's record is all it keeps: done() reads it
+            return self.done()
+        rec = self.record()
+        return rec is not None and (self.kind != "pretrain" or rec.get("step", 0) >= self.steps)
+
+    def result(self) -> dict | None:
+        """An evaluation's results (its CLI's JSON), from its record."""
+        return (self.record() or {}).get("result") if self.done() else None
+
+    def portable(self, cmd: list) -> list[str]:
+        """`cmd` with the study's folder and the environment's bin/ named, not spelled: a record made under another
+        --out or checkout matches the same stage here."""
+        text = [str(c).replace(str(BIN), "$BIN") for c in cmd]
+        return [c.replace(str(self.out), "$OUT") for c in text] if self.out else text
+
+    def outputs_finished(self) -> bool:
+        """Whether the outputs under --out show this stage run to its end (an evaluation: its JSON and the command
+        it came from, written by this driver once its CLI returned)."""
+        if self.kind in ("data", "pretrain"):
+            return self.done()
+        made = read_json(self.output / "stage_command.json") or {}
+        return (read_json(self.output / EVAL_JSON[self.kind]) is not None and made.get("cmd") == self.cmd
+                and "checkpoint_steps" in made)
 
     def shell(self) -> str:
         return " ".join(shlex.quote(str(c)) for c in self.cmd)
@@ -219,9 +263,10 @@ def episodes_arg(episodes) -> str:
     return f"--dataset.episodes=[{','.join(map(str, episodes))}]"
 
 
-def recorded_episodes(root: Path, planned: int) -> int:
-    """The episodes the recorder wrote (it can write fewer when the expert fails often), else the planned count."""
-    info = read_json(root / "meta" / "info.json")
+def recorded_episodes(root: Path, planned: int, record: Path | None = None) -> int:
+    """The episodes the recorder wrote (it can write fewer when the expert fails often), from the dataset or, where
+    it is gone, from its stage's record; else the planned count."""
+    info = read_json(root / "meta" / "info.json") or (read_json(record) if record else None)
     return int(info["total_episodes"]) if info else planned
 
 
@@ -253,7 +298,7 @@ def resolve_planners(requested: str | None) -> list[str]:
     return planners
 
 
-def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage]:
+def build_stages(preset_name: str, out: Path, planners: list[str], records: Path | None = None) -> list[Stage]:
     """Every stage of the study in the order it runs: both datasets, then per seed the pretraining runs and their
     evaluations (so a study stopped early already has whole seeds), then the ablations and theirs."""
     from lerobot_psg.sim.features import ENV_SPECS
@@ -274,7 +319,7 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
         data[env] = root
         stages.append(Stage(f"data/{env}", "data", env, [
             str(BIN / "lerobot-psg-record"), f"--env={env}", f"--num_episodes={d['episodes']}", *d["record"],
-            *p["record"], "--overwrite", "--resume", f"--root={root}"], root))
+            *p["record"], "--overwrite", "--resume", f"--root={root}"], root, records=records, out=out))
 
     def dataset_flags(env: str) -> list[str]:
         return [f"--dataset.repo_id=local/{env}", f"--dataset.root={data[env]}"]
@@ -287,7 +332,7 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
                f"--policy.scheduler_decay_steps={steps}", f"--steps={steps}", f"--seed={seed}", *device,
                "--wandb.enable=false", f"--output_dir={output}"]
         return Stage(f"pretrain/{env}/{variant}_s{seed}", "pretrain", env, cmd, output, seed, variant, steps,
-                     needs=[f"data/{env}"])
+                     needs=[f"data/{env}"], records=records, out=out)
 
     def evaluation(kind: str, env: str, runs: list[Stage], tag: str, floors: list[str] = ()) -> Stage:
         output = out / "eval" / env / f"{kind}_{tag}"
@@ -297,7 +342,8 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
         if kind == "probe":
             extra = [*p["probe"], f"--seed={seed}"]  # the random-init floor is drawn per seed too
             if p["probe_fit_episodes"]:
-                n = recorded_episodes(data[env], p["datasets"][env]["episodes"])
+                n = recorded_episodes(data[env], p["datasets"][env]["episodes"],
+                                      records / "data" / f"{env}.json" if records else None)
                 held = math.ceil(n * p["eval_split"])  # LeRobot's eval_split: the last ceil(n * split) episodes
                 extra.append(episodes_arg(range(max(0, n - held - p["probe_fit_episodes"]), n)))
         elif kind == "rollout":
@@ -310,8 +356,8 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
                 extra += p["cem"]
         cmd = [str(BIN / f"lerobot-psg-{kind}"), f"--encoders={','.join(specs)}", *dataset_flags(env), *extra,
                f"--output_dir={output}"]
-        return Stage(f"{kind}/{env}/{tag}", kind, env, cmd, output, seed,
-                     needs=[r.id for r in runs], checkpoints=[r.output for r in runs])
+        return Stage(f"{kind}/{env}/{tag}", kind, env, cmd, output, seed, needs=[f"data/{env}", *[r.id for r in runs]],
+                     checkpoints=[r.output for r in runs], records=records, out=out)
 
     main_runs: dict[tuple[str, int], list[Stage]] = {}
     for seed in p["seeds"]:
@@ -337,14 +383,17 @@ def build_stages(preset_name: str, out: Path, planners: list[str]) -> list[Stage
 
 # --- running -----------------------------------------------------------------------------------------------------
 class StageLog:
-    """<out>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed, busy (run
-    by another invocation at that moment); with --hours also deferred and stopped)."""
+    """<records>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed, busy (run
+    by another invocation at that moment), not needed (what reads it is recorded); with --hours also deferred and
+    stopped); <records>/invocations.jsonl: one line per invocation."""
 
-    def __init__(self, out: Path, invocation: dict):
-        self.path = out / "stage_log.jsonl"
+    def __init__(self, records: Path, invocation: dict, out: Path | None = None):
+        self.path = records / "stage_log.jsonl"
         self.invocation = invocation["id"]
-        out.mkdir(parents=True, exist_ok=True)
-        with open(out / "invocations.jsonl", "a") as f:
+        records.mkdir(parents=True, exist_ok=True)
+        if out is not None:
+            adopt_logs(out, records)
+        with open(records / "invocations.jsonl", "a") as f:
             f.write(json.dumps(invocation) + "\n")
 
     def write(self, stage: Stage, status: str, seconds: float | None = None, note: str = "") -> None:
@@ -358,9 +407,47 @@ class StageLog:
             f.write(json.dumps(entry) + "\n")
 
 
-def read_stage_log(out: Path) -> list[dict]:
-    path = out / "stage_log.jsonl"
+def read_stage_log(records: Path) -> list[dict]:
+    path = records / "stage_log.jsonl"
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+
+
+def adopt_logs(out: Path, records: Path) -> None:
+    """Logs an older driver wrote under --out move to the records (appended, then the old file renamed)."""
+    for name in ("invocations.jsonl", "stage_log.jsonl"):
+        old = out / name
+        if old.is_file() and old.resolve() != (records / name).resolve():
+            with open(records / name, "a") as f:
+                f.write(old.read_text())
+            old.rename(old.with_suffix(".jsonl.adopted"))
+
+
+def write_record(stage: Stage, logs: Path) -> None:
+    """Keep what a stage that has run to its end measured (see the module docstring); a record that says the same
+    is left as it is."""
+    if stage.records is None or not stage.outputs_finished():
+        return
+    if stage.kind == "data":
+        rec = {"total_episodes": recorded_episodes(stage.output, 0)}
+    elif stage.kind == "pretrain":
+        rec = {"step": checkpoint_step(stage.output), "loss_terms": loss_terms(stage, logs)}
+    else:
+        made = read_json(stage.output / "stage_command.json")
+        rec = {"cmd": stage.portable(stage.cmd), "checkpoint_steps": made["checkpoint_steps"],
+               "result": read_json(stage.output / EVAL_JSON[stage.kind])}
+    old = stage.record() or {}
+    if all(old.get(k) == v for k, v in rec.items()):
+        return
+    stage.record_path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(stage.record_path, json.dumps({"stage": stage.id, "commit": git_commit(),
+                                                "at": time.strftime("%Y-%m-%dT%H:%M:%S"), **rec}, indent=1) + "\n")
+
+
+def needed(stage: Stage, every_stage: list[Stage]) -> bool:
+    """Whether a stage that is not done has to run: an evaluation always; a recording or a pretraining run only
+    while a stage that reads it is neither done nor itself unneeded (its evaluations are recorded)."""
+    readers = [s for s in every_stage if stage.id in s.needs]
+    return stage.kind in EVAL_JSON or any(not r.done() and needed(r, every_stage) for r in readers)
 
 
 @contextmanager
@@ -391,9 +478,11 @@ def run_stage(stage: Stage, logs: Path, timings: dict, log: StageLog) -> None:
     except SystemExit:
         log.write(stage, "failed", time.time() - t0, f"see {logs / stage.log_name}")
         raise
-    if stage.kind in EVAL_JSON:
-        (stage.output / "stage_command.json").write_text(json.dumps({"cmd": stage.cmd}, indent=1))
+    if stage.kind in EVAL_JSON:  # the checkpoints' steps now: what the evaluation read
+        write_atomic(stage.output / "stage_command.json", json.dumps(
+            {"cmd": stage.cmd, "checkpoint_steps": [checkpoint_step(c) for c in stage.checkpoints]}, indent=1))
     log.write(stage, "resumed" if resumed else "ran", time.time() - t0)
+    write_record(stage, logs)
 
 
 def parse_train_log(text: str) -> list[dict]:
@@ -458,16 +547,21 @@ def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
     invocation = {"id": f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}", "preset": a.preset,
                   "argv": sys.argv, "commit": git_commit(), "machine": machine(),
                   "started": time.strftime("%Y-%m-%d %H:%M:%S")}
-    log = StageLog(a.out, invocation)
+    log = StageLog(a.records, invocation, a.out)
     timings = read_json(logs / "timings.json") or {}
     by_id = {s.id: s for s in every_stage}
     t_start = time.time()
     deadline = t_start + a.hours * 3600 if getattr(a, "hours", None) else None
-    history = read_stage_log(a.out)
+    history = read_stage_log(a.records)
     for stage in stages:
         if stage.done():
             print(f"[study] {stage.id}: done, skipped", flush=True)
             log.write(stage, "skipped")
+            write_record(stage, logs)  # outputs of a driver from before the records
+        elif not needed(stage, every_stage):
+            print(f"[study] {stage.id}: not needed, skipped: every stage that reads it is recorded", flush=True)
+            log.write(stage, "not needed")
+            continue
         else:
             waiting = [n for n in stage.needs if not by_id[n].done()]
             if waiting:
@@ -521,13 +615,14 @@ def select(stages: list[Stage], kinds: str | None, datasets: str | None, preset:
 
 def dry_run(a, stages: list[Stage]) -> None:
     p = PRESETS[a.preset]
-    print(f"# study preset {a.preset}: {p['description']}\n# out: {a.out}\n# precision: {p['precision']}")
+    print(f"# study preset {a.preset}: {p['description']}\n# out: {a.out}\n# records: {a.records}\n"
+          f"# precision: {p['precision']}")
     for stage in stages:
-        state = "done" if stage.done() else "to run"
+        state = "done" if stage.done() else "to run" if needed(stage, stages) else "not needed"
         print(f"\n## [{stage.kind}] {stage.id} ({state})\n{stage.shell()}")
     counts = {k: sum(s.kind == k for s in stages) for k in KINDS}
     est = sum(p["estimate_s"][s.kind] for s in stages)
-    left = sum(p["estimate_s"][s.kind] for s in stages if not s.done())
+    left = sum(p["estimate_s"][s.kind] for s in stages if not s.done() and needed(s, stages))
     print(f"\n# {len(stages)} stages: " + ", ".join(f"{n} {k}" for k, n in counts.items() if n)
           + f"; estimated {est / 3600:.1f} h in all, {left / 3600:.1f} h left (per-stage estimates: "
           + ", ".join(f"{k} {v / 60:.0f} min" for k, v in p["estimate_s"].items()) + ")")
@@ -564,7 +659,7 @@ def compare(name: str, psg: tuple, lewm: tuple, higher_is_better: bool, verdicts
 
 
 def probe_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
-    runs = [(s, read_json(s.output / "probes.json")) for s in stages if s.kind == "probe" and s.dataset == env
+    runs = [(s, s.result()) for s in stages if s.kind == "probe" and s.dataset == env
             and not s.id.endswith("/ablations")]
     runs = [(s, r) for s, r in runs if r]
     if not runs:
@@ -629,7 +724,7 @@ def probe_plot(cells, targets, labels, path: Path, title: str) -> None:
 
 
 def rollout_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
-    runs = [read_json(s.output / "rollout.json") for s in stages if s.kind == "rollout" and s.dataset == env
+    runs = [s.result() for s in stages if s.kind == "rollout" and s.dataset == env
             and not s.id.endswith("/ablations")]
     runs = [r for r in runs if r]
     if not runs:
@@ -664,7 +759,7 @@ def rollout_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
 
 def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
     env = p["plan_dataset"]
-    runs = [read_json(s.output / "plan.json") for s in stages if s.kind == "plan" and not s.id.endswith("/ablations")]
+    runs = [s.result() for s in stages if s.kind == "plan" and not s.id.endswith("/ablations")]
     runs = [r for r in runs if r]
     if not runs:
         return ["Planning: not measured yet."]
@@ -760,9 +855,9 @@ def offline_mse_table(gcidm: list[dict], labels: list[str], epochs: list[str], f
 
 def ablation_section(p, stages, rel) -> list[str]:
     env = p["ablation_dataset"]
-    probe = next((read_json(s.output / "probes.json") for s in stages if s.id == f"probe/{env}/ablations"), None)
-    rollout = next((read_json(s.output / "rollout.json") for s in stages if s.id == f"rollout/{env}/ablations"), None)
-    plan = next((read_json(s.output / "plan.json") for s in stages if s.id == f"plan/{env}/ablations"), None)
+    probe = next((s.result() for s in stages if s.id == f"probe/{env}/ablations"), None)
+    rollout = next((s.result() for s in stages if s.id == f"rollout/{env}/ablations"), None)
+    plan = next((s.result() for s in stages if s.id == f"plan/{env}/ablations"), None)
     gcidm = (plan or {}).get("results", {}).get("encoders") or {}
     if gcidm:  # the cell of the most planner epochs on all the training episodes
         full = str(max(float(f) for f in plan["config"]["data_fractions"].split(",")))
@@ -802,9 +897,9 @@ def ablation_section(p, stages, rel) -> list[str]:
 def share_section(p, stages, logs) -> list[str]:
     rows = []
     for s in stages:
-        if s.kind != "pretrain" or not s.done():
+        if s.kind != "pretrain" or not s.finished():
             continue
-        terms = loss_terms(s, logs)
+        terms = (s.record() or {}).get("loss_terms") or loss_terms(s, logs)
         share = (terms or {}).get("share", {}).get("dynamic")
         if share is None:
             continue
@@ -829,19 +924,20 @@ def md_table(header: list[str], rows: list[list[str]]) -> str:
 
 def report(a, stages: list[Stage]) -> Path:
     p = {**PRESETS[a.preset], "name": a.preset}
-    invocations = [json.loads(line) for line in (a.out / "invocations.jsonl").read_text().splitlines()] \
-        if (a.out / "invocations.jsonl").is_file() else []
+    adopt_logs(a.out, a.records)
+    invocations = [json.loads(line) for line in (a.records / "invocations.jsonl").read_text().splitlines()] \
+        if (a.records / "invocations.jsonl").is_file() else []
     if not invocations:
-        raise SystemExit(f"no study under {a.out} (no invocations.jsonl): run `python benchmarks/study.py --preset "
-                         f"{a.preset} --out {a.out}` first")
+        raise SystemExit(f"no study recorded in {a.records} (no invocations.jsonl): run `python benchmarks/study.py "
+                         f"--preset {a.preset} --out {a.out} --records {a.records}` first")
     results_md = a.results_md or (RESULTS_MD if a.preset in REPORT_IN_DOCS else a.out / "results.md")
     img_dir = a.img_dir or (results_md.parent / "img" if a.preset in REPORT_IN_DOCS else a.out / "img")
 
     def rel(path: Path) -> str:
         return os.path.relpath(path, results_md.parent)
 
-    finished = [s for s in stages if s.done()]
-    log = read_stage_log(a.out)
+    finished = [s for s in stages if s.finished()]
+    log = read_stage_log(a.records)
     seconds = {}
     for entry in log:
         if entry["status"] in ("ran", "resumed"):
@@ -850,10 +946,11 @@ def report(a, stages: list[Stage]) -> Path:
     machines = {json.dumps({k: v for k, v in i["machine"].items() if k != "load_average_1min"}, sort_keys=True)
                 for i in invocations}
     loads = [i["machine"].get("load_average_1min") for i in invocations]
-    datasets = ", ".join(f"{DATASET_NAMES.get(env, env)} ({recorded_episodes(a.out / 'data' / env, d['episodes'])} "
+    datasets = ", ".join(f"{DATASET_NAMES.get(env, env)} ({recorded_episodes(a.out / 'data' / env, d['episodes'], a.records / 'data' / f'{env}.json')} "
                          "episodes)" for env, d in p["datasets"].items())
     body = [f"Generated by `python benchmarks/study.py --preset {a.preset} --report` on {time.strftime('%Y-%m-%d')} "
-            f"(commit {git_commit()}) from the study's own outputs under `{a.out}`. Preset `{a.preset}`: "
+            f"(commit {git_commit()}) from the study's records in `{shown(a.records)}` (its outputs under "
+            f"`{shown(a.out)}`). Preset `{a.preset}`: "
             f"{p['description']}. {len(finished)} of {len(stages)} stages finished, over {len(invocations)} "
             f"invocation(s) at commit(s) {', '.join(commits)}; stage wall time so far "
             f"{sum(seconds.values()) / 3600:.1f} h (1-minute load average at the invocations' start: {loads}).", "",
@@ -912,11 +1009,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--results_md", type=Path, default=None,
                     help="where --report writes (default: docs/results.md for cpu/gpu, <out>/results.md for smoke)")
     ap.add_argument("--img_dir", type=Path, default=None, help="where --report puts its plots")
+    ap.add_argument("--records", type=Path, default=None,
+                    help="where finished stages' results and the logs are kept (default: benchmarks/records/"
+                         "study_<preset> for cpu/gpu, the project's own run; <out>/records for smoke); a folder of "
+                         "your own runs a study of your own from nothing")
     a = ap.parse_args(argv)
     if a.smoke:
         a.preset = "smoke"
-    a.out = (a.out or REPO / "outputs" / f"study_{a.preset}").resolve()
-    stages = build_stages(a.preset, a.out, resolve_planners(a.planners))
+    a.out = (a.out or REPO / "outputs" / f"study_{a.preset}").absolute()
+    a.records = (a.records or (RECORDS / f"study_{a.preset}" if a.preset in REPORT_IN_DOCS else a.out / "records")
+                 ).resolve()
+    stages = build_stages(a.preset, a.out, resolve_planners(a.planners), a.records)
     if a.report:
         report(a, stages)
         return

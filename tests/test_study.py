@@ -28,9 +28,9 @@ def driver(*args, check=True):
     return proc
 
 
-def statuses(out: Path) -> list[dict]:
-    """The stage log's entries of the driver's last invocation."""
-    log = study.read_stage_log(out)
+def statuses(records: Path) -> list[dict]:
+    """The stage log's entries of the driver's last invocation (the smoke preset keeps it in <out>/records)."""
+    log = study.read_stage_log(records)
     return [e for e in log if e["invocation"] == log[-1]["invocation"]]
 
 
@@ -101,13 +101,13 @@ def test_parse_train_log_reads_the_weighted_terms():
 def test_a_finished_stage_is_skipped_and_the_report_writes_its_section(tmp_path):
     out = tmp_path / "study"
     driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
-    assert [(e["stage"], e["status"]) for e in statuses(out)] == [("data/ogbench_cube", "ran")]
+    assert [(e["stage"], e["status"]) for e in statuses(out / 'records')] == [("data/ogbench_cube", "ran")]
     assert (out / "data" / "ogbench_cube" / "meta" / "info.json").is_file()
     driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
-    assert [(e["stage"], e["status"]) for e in statuses(out)] == [("data/ogbench_cube", "skipped")]
+    assert [(e["stage"], e["status"]) for e in statuses(out / 'records')] == [("data/ogbench_cube", "skipped")]
     # A stage whose inputs are missing waits (it is not run, and not an error).
     study.main(["--preset", "smoke", "--out", str(out), "--stages", "probe", "--datasets", "aloha_transfer_cube"])
-    assert [e["status"] for e in statuses(out)] == ["waiting"]
+    assert [e["status"] for e in statuses(out / 'records')] == ["waiting"]
 
     results = tmp_path / "results.md"
     results.write_text("# Results\n\nkept text\n")
@@ -137,29 +137,39 @@ def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
     out = tmp_path / "study"
     driver("--smoke", "--out", out)
     every = [s.id for s in study.build_stages("smoke", out.resolve(), list(study.plan_cli_planners()))]
-    first = statuses(out)
+    first = statuses(out / 'records')
     assert [e["stage"] for e in first] == every and {e["status"] for e in first} == {"ran"}
     report = (out / "results.md").read_text()
     assert "<!-- study_smoke:begin -->" in report and "Where psg wins, ties or loses" in report
     shares = json.loads((out / "pretrain" / "ogbench_cube" / "psg_s0" / "loss_terms.json").read_text())
     assert 0 < shares["share"]["dynamic"]["final"] < 1
     driver("--smoke", "--out", out)
-    assert [(e["stage"], e["status"]) for e in statuses(out)] == [(s, "skipped") for s in every]
+    assert [(e["stage"], e["status"]) for e in statuses(out / 'records')] == [(s, "skipped") for s in every]
 
-    # A pretraining run stopped after its step-2 checkpoint resumes from it; the evaluations that read it are
-    # stale once it trains on, so they run again; everything else stays skipped.
+    # A pretraining run stopped after its step-2 checkpoint resumes from it; the evaluations that read it were of
+    # the same recipe at the same step, so their records stand; everything else stays skipped.
     ckpts = out / "pretrain" / "ogbench_cube" / "psg_s0" / "checkpoints"
     shutil.rmtree(ckpts / "000004")
     (ckpts / "last").unlink()
     (ckpts / "last").symlink_to("000002")
     driver("--smoke", "--out", out)
-    rerun = {e["stage"]: e["status"] for e in statuses(out)}
+    rerun = {e["stage"]: e["status"] for e in statuses(out / 'records')}
     assert rerun.pop("pretrain/ogbench_cube/psg_s0") == "resumed"
-    reading_it = {"probe/ogbench_cube/s0", "rollout/ogbench_cube/s0", "plan/ogbench_cube/s0",
-                  "probe/ogbench_cube/ablations", "rollout/ogbench_cube/ablations"}
-    assert {s for s, status in rerun.items() if status == "ran"} == reading_it
-    assert {status for s, status in rerun.items() if s not in reading_it} == {"skipped"}
+    assert set(rerun.values()) == {"skipped"}
     assert study.checkpoint_step(ckpts.parent) == 4
+
+    # A new machine: the outputs are gone, the records are kept (for the cpu preset, in git). Nothing is recorded
+    # or pretrained again, every evaluation is done, and the report says what it said.
+    shutil.copytree(out / "records", tmp_path / "records")
+    shutil.rmtree(out)
+    driver("--smoke", "--out", out, "--records", tmp_path / "records")
+    again = {e["stage"]: e["status"] for e in statuses(tmp_path / "records")}
+    assert {s for s, status in again.items() if status == "not needed"} == {
+        s for s in every if s.startswith(("data/", "pretrain/"))}
+    assert {status for s, status in again.items() if s.split("/")[0] in study.EVAL_JSON} == {"skipped"}
+    assert not (out / "data").exists() and not (out / "pretrain").exists()
+    strip = lambda text: re.sub(r"(on \d{4}-\d\d-\d\d \(commit [^)]*\)|over \d+ invocation.*?\)\.|under `[^`]*`)", "", text)
+    assert strip((out / "results.md").read_text()).split("### Commands")[0] == strip(report).split("### Commands")[0]
 
 
 def test_a_sitting_defers_an_evaluation_that_would_not_fit_and_stops_when_its_hours_are_used(tmp_path, monkeypatch):
@@ -183,14 +193,14 @@ def test_a_sitting_defers_an_evaluation_that_would_not_fit_and_stops_when_its_ho
     probe = next(s for s in stages if s.kind == "probe" and s.dataset == "aloha_transfer_cube")
     assert study.expected_seconds(probe, study.PRESETS["smoke"], study.read_stage_log(out)) == 1000.0
 
-    study.run_study(argparse.Namespace(out=out, preset="smoke", hours=0.1), stages, stages)  # 360 s
+    study.run_study(argparse.Namespace(out=out, records=out, preset="smoke", hours=0.1), stages, stages)  # 360 s
     got = {e["stage"]: e["status"] for e in statuses(out)}
     assert {s.id for s in stages if s.kind == "probe"} == {k for k, v in got.items() if v == "deferred"}
     assert all(got[s.id] == "ran" for s in stages if s.kind != "probe")  # the smoke estimates fit in 360 s
 
     done.clear()
     other = tmp_path / "other"  # a fresh stage log: invocations within one second share an id
-    study.run_study(argparse.Namespace(out=other, preset="smoke", hours=1e-9), stages, stages)
+    study.run_study(argparse.Namespace(out=other, records=other, preset="smoke", hours=1e-9), stages, stages)
     assert [(e["stage"], e["status"]) for e in statuses(other)] == [(stages[0].id, "stopped")]
 
 
@@ -216,7 +226,46 @@ def test_a_stage_another_invocation_is_running_is_skipped_not_run_twice(tmp_path
     with open(out / "logs" / "data.ogbench_cube.lock", "w") as held:  # as the other invocation's run_study holds it
         fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
         driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
-        assert [(e["stage"], e["status"]) for e in statuses(out)] == [("data/ogbench_cube", "busy")]
+        assert [(e["stage"], e["status"]) for e in statuses(out / 'records')] == [("data/ogbench_cube", "busy")]
         assert not stage.output.exists() and not (out / "logs" / stage.log_name).exists()
     with study.stage_lock(out / "logs", stage) as ours:  # released: the next invocation may take it
         assert ours
+
+
+def test_a_record_keeps_an_evaluation_done_without_its_outputs_and_what_only_it_needed_is_not_run(tmp_path):
+    """The records (benchmarks/records/study_<preset> for cpu/gpu): an evaluation is done by its record while the
+    command and the steps of any checkpoint still present agree; a pretraining run or recording read only by recorded
+    evaluations is not needed."""
+    out, records = tmp_path / "study", tmp_path / "records"
+    stages = study.build_stages("smoke", out, ["gcidm"], records)
+    by_id = {s.id: s for s in stages}
+    probe = by_id["probe/ogbench_cube/s0"]
+    assert not probe.done() and study.needed(by_id["pretrain/ogbench_cube/psg_s0"], stages)
+    probe.record_path.parent.mkdir(parents=True)
+    record = {"cmd": probe.portable(probe.cmd), "checkpoint_steps": [4, 4, 4], "result": {"results": {}}}
+    probe.record_path.write_text(json.dumps(record))
+    assert probe.done() and probe.finished() and probe.result() == {"results": {}}
+    assert all("$OUT" in c or str(tmp_path) not in c for c in record["cmd"])  # no absolute study path in it
+
+    # The psg run still has readers that are not recorded (rollout, plan, the ablations): it is needed.
+    assert study.needed(by_id["pretrain/ogbench_cube/psg_s0"], stages)
+    # action_idm_s0 of OGBench is read by probe, rollout and plan of seed 0: record the other two as well.
+    for sid in ("rollout/ogbench_cube/s0", "plan/ogbench_cube/s0"):
+        s = by_id[sid]
+        s.record_path.parent.mkdir(parents=True, exist_ok=True)
+        s.record_path.write_text(json.dumps({**record, "cmd": s.portable(s.cmd)}))
+    assert not study.needed(by_id["pretrain/ogbench_cube/action_idm_s0"], stages)
+    assert study.needed(by_id["data/ogbench_cube"], stages)  # the ablations still need their data
+
+    # A checkpoint trained to another step than the evaluation read makes it stale; one at the same step does not.
+    last = by_id["pretrain/ogbench_cube/psg_s0"].output / "checkpoints" / "000002"
+    (last / "pretrained_model").mkdir(parents=True)
+    (last / "pretrained_model" / "model.safetensors").write_bytes(b"")
+    (last.parent / "last").symlink_to("000002")
+    assert not probe.done()
+    record["checkpoint_steps"] = [2, 4, 4]
+    probe.record_path.write_text(json.dumps(record))
+    assert probe.done()
+    # Another preset's command (here another probe seed) is not this stage's record.
+    probe.record_path.write_text(json.dumps({**record, "cmd": [*record["cmd"][:-1], "--seed=9"]}))
+    assert not probe.done() and not probe.finished()
