@@ -299,8 +299,9 @@ def resolve_planners(requested: str | None) -> list[str]:
 
 
 def build_stages(preset_name: str, out: Path, planners: list[str], records: Path | None = None) -> list[Stage]:
-    """Every stage of the study in the order it runs: both datasets, then per seed the pretraining runs and their
-    evaluations (so a study stopped early already has whole seeds), then the ablations and theirs."""
+    """Every stage of the study in the order it runs: both datasets, then per seed and dataset the pretraining runs
+    and their evaluations (a sitting's evaluations are recorded as soon as the runs they read are there, so what a
+    lost machine takes with it is at most one dataset's unfinished runs), then the ablations and theirs."""
     from lerobot_psg.sim.features import ENV_SPECS
     from lerobot_psg.world_model.config import variant_names
 
@@ -365,8 +366,6 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
             runs = [pretrain(env, v, seed) for v in p["encoders"]]
             main_runs[env, seed] = runs
             stages += runs
-        for env in p["datasets"]:
-            runs = main_runs[env, seed]
             stages.append(evaluation("probe", env, runs, f"s{seed}", p["floors"]))
             stages.append(evaluation("rollout", env, runs, f"s{seed}"))
             if env == p["plan_dataset"]:
