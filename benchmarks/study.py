@@ -508,7 +508,11 @@ def loss_terms(stage: Stage, logs: Path) -> dict | None:
     if cached is not None:
         return cached
     log = logs / stage.log_name
-    texts = [p.read_text(errors="replace") for p in (log, log.with_suffix(".resumed.log")) if p.is_file()]
+    def from_step(path: Path) -> int:  # <stage>.resumed_from_<step>.log (an older driver wrote <stage>.resumed.log)
+        return int(re.sub(r"\D", "", path.stem[len(log.stem):]) or 0)
+
+    resumed = sorted(logs.glob(f"{log.stem}.resumed*.log"), key=from_step)
+    texts = [p.read_text(errors="replace") for p in (log, *resumed) if p.is_file()]
     windows = [w for text in texts for w in parse_train_log(text) if w.get("loss")]
     if not windows:
         return None

@@ -125,9 +125,9 @@ def train_stage(cmd: list, output_dir: Path, steps: int, log: Path, timings: dic
     if done is not None:
         config = output_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
         print(f"[{stage}] resuming from step {done} of {steps}", flush=True)
-        run([cmd[0], f"--config_path={config}", "--resume=true", f"--steps={steps}"], log.with_suffix(".resumed.log"),
-            timings,
-            f"{stage} (resumed from step {done})")
+        # One log per resume (named by its step): a run resumed twice keeps every window it logged.
+        run([cmd[0], f"--config_path={config}", "--resume=true", f"--steps={steps}"],
+            log.with_suffix(f".resumed_from_{done}.log"), timings, f"{stage} (resumed from step {done})")
         return
     if output_dir.exists():  # started but never checkpointed: nothing to keep
         shutil.rmtree(output_dir)

@@ -98,6 +98,25 @@ def test_parse_train_log_reads_the_weighted_terms():
     assert w["loss"] == 0.5 and w["dynamic_weighted"] == 0.05 and w["lr"] == 3.4e-05
 
 
+def test_loss_terms_read_every_resume_of_a_run_in_order(tmp_path):
+    """A run stopped twice has three logs; the shares' mean is over all their windows, `final` is the last one's."""
+    def window(loss, dynamic):
+        return (f"INFO 2026-12-18 05:00:00 ot_train.py:641 step:1 smpl:8 ep:0 epch:0.1 loss:{loss} grdn:1.0 "
+                f"lr:1e-4 fwd:0.1 dynamic_weighted:{dynamic}\n")
+
+    (stage,) = [s for s in study.build_stages("smoke", tmp_path, ["gcidm"]) if s.id == "pretrain/ogbench_cube/psg_s0"]
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    stem = stage.log_name.removesuffix(".log")
+    (logs / stage.log_name).write_text(window(1.0, 0.1))
+    (logs / f"{stem}.resumed_from_10.log").write_text(window(1.0, 0.3))
+    (logs / f"{stem}.resumed_from_2.log").write_text(window(1.0, 0.2))
+    stage.output.mkdir(parents=True)
+    terms = study.loss_terms(stage, logs)
+    assert terms["windows"] == 3 and terms["share"]["dynamic"]["final"] == 0.3
+    assert abs(terms["share"]["dynamic"]["mean"] - 0.2) < 1e-9
+
+
 def test_a_finished_stage_is_skipped_and_the_report_writes_its_section(tmp_path):
     out = tmp_path / "study"
     driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
