@@ -179,6 +179,7 @@ def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
 
     # A new machine: the outputs are gone, the records are kept (for the cpu preset, in git). Nothing is recorded
     # or pretrained again, every evaluation is done, and the report says what it said.
+    before = (out / "results.md").read_text()  # the report of the records as they are now (psg_s0's terms resumed)
     shutil.copytree(out / "records", tmp_path / "records")
     shutil.rmtree(out)
     driver("--smoke", "--out", out, "--records", tmp_path / "records")
@@ -187,8 +188,12 @@ def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
         s for s in every if s.startswith(("data/", "pretrain/"))}
     assert {status for s, status in again.items() if s.split("/")[0] in study.EVAL_JSON} == {"skipped"}
     assert not (out / "data").exists() and not (out / "pretrain").exists()
-    strip = lambda text: re.sub(r"(on \d{4}-\d\d-\d\d \(commit [^)]*\)|over \d+ invocation.*?\)\.|under `[^`]*`)", "", text)
-    assert strip((out / "results.md").read_text()).split("### Commands")[0] == strip(report).split("### Commands")[0]
+
+    def strip(text):  # what differs between two reports of the same records: date, commit, invocations, paths
+        return re.sub(r"(on \d{4}-\d\d-\d\d \(commit [^)]*\)|over \d+ invocation.*?\)\.|under `[^`]*`|"
+                      r"records in `[^`]*`)", "", text)
+
+    assert strip((out / "results.md").read_text()).split("### Commands")[0] == strip(before).split("### Commands")[0]
 
 
 def test_a_sitting_defers_an_evaluation_that_would_not_fit_and_stops_when_its_hours_are_used(tmp_path, monkeypatch):
