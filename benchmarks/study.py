@@ -224,8 +224,10 @@ class Stage:
 
     def finished(self) -> bool:
         """Whether this stage has run to its end at some time, its outputs kept or not (the report's count)."""
-        if self.done() or self.kind in EVAL_JSON:  # an evaluation's record is all it keeps: done() reads it
-            return self.done()
+        if self.done():
+            return True
+        if self.kind in EVAL_JSON:  # an evaluation keeps only its record, which done() has read
+            return False
         rec = self.record()
         return rec is not None and (self.kind != "pretrain" or rec.get("step", 0) >= self.steps)
 

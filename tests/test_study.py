@@ -68,8 +68,10 @@ def test_cpu_preset_is_the_documented_recipe():
 
 def test_dry_run_lists_every_stage_and_runs_nothing(tmp_path, capsys):
     out = tmp_path / "cpu"
-    proc = driver("--preset", "cpu", "--out", out, "--dry_run")  # the CLI itself once; the other preset in-process
-    study.main(["--preset", "gpu", "--out", str(tmp_path / "gpu"), "--dry_run"])
+    # Records of their own: the project's committed ones (benchmarks/records) would make stages done or not needed.
+    proc = driver("--preset", "cpu", "--out", out, "--records", tmp_path / "records_cpu", "--dry_run")  # the CLI once
+    study.main(["--preset", "gpu", "--out", str(tmp_path / "gpu"), "--records", str(tmp_path / "records_gpu"),
+                "--dry_run"])
     for preset, text in (("cpu", proc.stdout), ("gpu", capsys.readouterr().out)):
         stages = study.build_stages(preset, (tmp_path / preset).resolve(), list(study.plan_cli_planners()))
         for s in stages:
