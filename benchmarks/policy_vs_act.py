@@ -49,7 +49,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -58,12 +57,14 @@ from pathlib import Path
 import numpy as np
 
 from aloha_eval import lerobot_eval_aloha_fast
-from results_section import REPO, busy_cores, git_commit, machine, shown, write_section
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
+from aloha_transfer_cube import stop_child, stopped_by_sigterm  # noqa: E402
+from results_section import REPO, busy_cores, git_commit, machine, shown, write_section  # noqa: E402
 
-from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
-from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
-from lerobot_psg.recording_meta import recorded_render_flags
-from lerobot_psg.staging import write_atomic
+from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS  # noqa: E402
+from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of  # noqa: E402
+from lerobot_psg.recording_meta import recorded_render_flags  # noqa: E402
+from lerobot_psg.staging import write_atomic  # noqa: E402
 
 BIN = Path(sys.executable).parent
 REPO_ID = "local/aloha_transfer_cube"
@@ -81,13 +82,11 @@ def run_logged(cmd: list, log: Path, timeout: float | None = None) -> float:
         try:
             code = proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGINT)
-            try:
-                proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            stop_child(proc, grace_s=60, group=True)
             return time.time() - t0
+        except BaseException:  # Ctrl-C (its own session does not get it) or SIGTERM: the run stops with us
+            stop_child(proc, grace_s=60, group=True)
+            raise
     if code != 0:
         raise SystemExit(f"{cmd[0]} failed (exit {code}); see {log}")
     return time.time() - t0
@@ -515,10 +514,15 @@ def main() -> None:
     if "act" in a.methods.split(",") and any(not finished_result(a, f"act_s{s}") for s in seeds):
         act_demos(a.root, a.out)  # up front: a problem with ACT's copy shows before the psg runs' hours
     deadline = time.time() + a.hours * 3600 if a.hours else None
-    for seed in seeds:
-        for method in a.methods.split(","):
-            if fits_in_sitting(a, method, seed, deadline):
-                one_run(a, method, seed, preset)
+    try:
+        with stopped_by_sigterm():
+            for seed in seeds:
+                for method in a.methods.split(","):
+                    if fits_in_sitting(a, method, seed, deadline):
+                        one_run(a, method, seed, preset)
+    except KeyboardInterrupt as e:
+        raise SystemExit(f"[policy_vs_act] stopped ({e or 'Ctrl-C'}); the run under way starts over when the same "
+                         "command is rerun, the finished ones are kept") from None
     report(a)
 
 

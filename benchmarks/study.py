@@ -15,7 +15,8 @@ Every stage is one call of the project's own CLIs, printed before it runs:
 4. --report  a docs/results.md section between the study's markers, generated from the stages' own JSON outputs
 
 A finished stage is skipped, so the same command run again goes on where it stopped (over several sittings); a
-pretraining run stopped mid-way resumes from its last checkpoint with LeRobot's --resume. A second invocation on
+pretraining run stopped mid-way resumes from its last checkpoint with LeRobot's --resume. Stopping the driver
+(Ctrl-C, or `kill`: SIGTERM) stops the running stage's CLI with it, and the stage log keeps the time it had. A second invocation on
 the same --out may run beside it (on the core the first leaves idle): a stage is locked while it runs, and the
 other skips it as busy.
 
@@ -53,7 +54,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
-from aloha_transfer_cube import checkpoint_step, run, train_stage  # noqa: E402
+from aloha_transfer_cube import checkpoint_step, run, stopped_by_sigterm, train_stage  # noqa: E402
 from results_section import REPO, RESULTS_MD, git_commit, machine, shown, write_section  # noqa: E402
 
 from lerobot_psg.staging import write_atomic  # noqa: E402
@@ -384,9 +385,10 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
 
 # --- running -----------------------------------------------------------------------------------------------------
 class StageLog:
-    """<records>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed, busy (run
-    by another invocation at that moment), not needed (what reads it is recorded); with --hours also deferred and
-    stopped); <records>/invocations.jsonl: one line per invocation."""
+    """<records>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed,
+    interrupted (stopped by Ctrl-C or SIGTERM, with the seconds it had), busy (run by another invocation at that
+    moment), not needed (what reads it is recorded); with --hours also deferred and stopped);
+    <records>/invocations.jsonl: one line per invocation."""
 
     def __init__(self, records: Path, invocation: dict, out: Path | None = None):
         self.path = records / "stage_log.jsonl"
@@ -478,6 +480,11 @@ def run_stage(stage: Stage, logs: Path, timings: dict, log: StageLog) -> None:
             run(stage.cmd, logs / stage.log_name, timings, stage.id)
     except SystemExit:
         log.write(stage, "failed", time.time() - t0, f"see {logs / stage.log_name}")
+        raise
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM (see stopped_by_sigterm); its CLI has been stopped with it
+        log.write(stage, "interrupted", time.time() - t0, {"pretrain": "resumes from its last checkpoint",
+                                                             "data": "goes on from its kept episodes"}.get(
+            stage.kind, "starts over"))
         raise
     if stage.kind in EVAL_JSON:  # the checkpoints' steps now: what the evaluation read
         write_atomic(stage.output / "stage_command.json", json.dumps(
@@ -945,7 +952,7 @@ def report(a, stages: list[Stage]) -> Path:
     log = read_stage_log(a.records)
     seconds = {}
     for entry in log:
-        if entry["status"] in ("ran", "resumed"):
+        if entry["status"] in ("ran", "resumed", "interrupted"):  # interrupted: the time a stopped run had
             seconds[entry["stage"]] = seconds.get(entry["stage"], 0.0) + entry.get("seconds", 0.0)
     commits = sorted({i["commit"] for i in invocations})
     machines = {json.dumps({k: v for k, v in i["machine"].items() if k != "load_average_1min"}, sort_keys=True)
@@ -958,7 +965,8 @@ def report(a, stages: list[Stage]) -> Path:
             f"`{shown(a.out)}`). Preset `{a.preset}`: "
             f"{p['description']}. {len(finished)} of {len(stages)} stages finished, over {len(invocations)} "
             f"invocation(s) at commit(s) {', '.join(commits)}; stage wall time so far "
-            f"{sum(seconds.values()) / 3600:.1f} h (1-minute load average at the invocations' start: {loads}).", "",
+            f"{sum(seconds.values()) / 3600:.1f} h, stopped runs' time included (1-minute load average at the "
+            f"invocations' start: {loads}).", "",
             "Machine: " + "; ".join(f"`{m}`" for m in sorted(machines)) + ".", "",
             f"Data: {datasets}; {100 * p['eval_split']:g}% of the "
             "episodes held out of pretraining (LeRobot's `--dataset.eval_split`: the last ones), and every evaluation "
@@ -1032,7 +1040,12 @@ def main(argv: list[str] | None = None) -> None:
     if a.dry_run:
         dry_run(a, chosen)
         return
-    run_study(a, chosen, stages)
+    try:
+        with stopped_by_sigterm():
+            run_study(a, chosen, stages)
+    except KeyboardInterrupt as e:
+        raise SystemExit(f"[study] stopped ({e or 'Ctrl-C'}); the stage log keeps the time the running stage had; "
+                         "the same command goes on from here") from None
     if chosen == stages:
         report(a, stages)
 

@@ -31,9 +31,11 @@ import json
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
@@ -89,11 +91,15 @@ def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
     t0 = time.time()
     with open(log, "wb") as f:
         proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        while chunk := proc.stdout.read1(4096):
-            f.write(chunk)
-            sys.stdout.buffer.write(chunk)
-            sys.stdout.buffer.flush()
-        returncode = proc.wait()
+        try:
+            while chunk := proc.stdout.read1(4096):
+                f.write(chunk)
+                sys.stdout.buffer.write(chunk)
+                sys.stdout.buffer.flush()
+            returncode = proc.wait()
+        except BaseException:  # Ctrl-C, or a SIGTERM its caller turned into KeyboardInterrupt: the stage stops too
+            stop_child(proc)
+            raise
     # Saved beside the logs, so a rerun after an interruption still reports the stages finished before it.
     timings[stage] = round(time.time() - t0, 1)
     path = log.parent / "timings.json"
@@ -104,6 +110,35 @@ def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
         tail = log.read_text().splitlines()[-25:]
         raise SystemExit(f"[{stage}] failed (exit {returncode}); last lines of {log}:\n" + "\n".join(tail))
     print(f"[{stage}] done in {timings[stage]:.0f} s (log: {log})", flush=True)
+
+
+def stop_child(proc: subprocess.Popen, grace_s: float = 30.0, group: bool = False) -> None:
+    """Stop a stage's CLI as Ctrl-C would (SIGINT; to its whole process group with `group`, for one started with
+    start_new_session), then kill it if it is still there after `grace_s`: a stage left running after its driver
+    was stopped would go on training beside the next driver's copy of it."""
+    if proc.poll() is not None:
+        return
+    send = (lambda sig: os.killpg(proc.pid, sig)) if group else proc.send_signal
+    send(signal.SIGINT)
+    try:
+        proc.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        send(signal.SIGKILL)
+        proc.wait()
+
+
+@contextmanager
+def stopped_by_sigterm():
+    """SIGTERM (`kill`, a session's end) stops a driver as Ctrl-C does, so its `run` stops the running stage's CLI
+    with it and the driver can note how far it got, instead of dying alone while its child trains on."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def checkpoint_step(output_dir: Path) -> int | None:
@@ -234,4 +269,9 @@ def _flag(flags: list[str], name: str):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        with stopped_by_sigterm():
+            main()
+    except KeyboardInterrupt as e:
+        raise SystemExit(f"stopped ({e or 'Ctrl-C'}); the same command goes on from the last finished stage "
+                         "(a pretraining or training run from its last checkpoint)") from None

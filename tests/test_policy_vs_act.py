@@ -302,3 +302,32 @@ def test_a_run_kept_only_in_the_records_is_finished_and_its_gone_encoder_is_pret
     cls = SimpleNamespace(out=out, records=records, readout="cls", episodes=3, root=tmp_path / "demos")
     pva.run_psg_jepa(cls, "psg", 0, out / "psg_cls_s0", json.loads(pva.PRESET.read_text()))
     assert [Path(str(c[0])).name for c in commands] == ["lerobot-train", "lerobot-psg-encode", "lerobot-train"]
+
+
+def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_path):
+    """run_logged starts each CLI in a session of its own (the budget's SIGINT must reach its whole group), so a
+    Ctrl-C on the terminal does not reach it: on Ctrl-C or SIGTERM the benchmark stops the run's group itself
+    instead of leaving it training on."""
+    import os
+    import signal
+    import threading
+    import time
+
+    pid_file = tmp_path / "child.pid"
+    child = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
+
+    def sigterm_once_started():
+        while not pid_file.is_file() or not pid_file.read_text():
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    before = signal.getsignal(signal.SIGTERM)
+    threading.Thread(target=sigterm_once_started, daemon=True).start()
+    t0 = time.time()
+    with pytest.raises(KeyboardInterrupt), pva.stopped_by_sigterm():
+        pva.run_logged([sys.executable, "-c", child], tmp_path / "run.log")
+    assert time.time() - t0 < 60
+    pid = int(pid_file.read_text())
+    with pytest.raises(ProcessLookupError):
+        os.killpg(pid, 0)  # its session's group is gone (it was reaped: no zombie left either)
+    assert signal.getsignal(signal.SIGTERM) is before  # the handler is ours only while the benchmark runs

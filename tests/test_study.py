@@ -258,6 +258,43 @@ def test_a_stage_another_invocation_is_running_is_skipped_not_run_twice(tmp_path
         assert ours
 
 
+def children_writing(out: Path) -> list[int]:
+    """Processes other than this one whose command line names `out` (a stage's CLI writes there)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, ValueError):
+            continue
+        if proc.name.isdigit() and str(out) in cmdline and "study.py" not in cmdline:
+            pids.append(int(proc.name))
+    return pids
+
+
+def test_a_study_stopped_by_sigterm_stops_its_stage_and_keeps_the_time_it_ran(tmp_path):
+    """`kill <driver>` (or a session's end): the running stage's CLI stops with the driver instead of training on
+    beside the next invocation's copy of it, and the stage log keeps the seconds it had (the report counts them)."""
+    import signal
+    import time
+
+    out = tmp_path / "study"
+    proc = subprocess.Popen([sys.executable, str(REPO / "benchmarks" / "study.py"), "--preset", "smoke", "--out",
+                             str(out), "--stages", "data", "--datasets", "aloha_transfer_cube"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not children_writing(out) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    (child,) = children_writing(out)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode != 0 and "stopped (signal 15)" in stderr, stderr[-2000:]
+    assert not Path(f"/proc/{child}").exists() and not children_writing(out)
+    (entry,) = [e for e in statuses(out / "records") if e["status"] == "interrupted"]
+    assert entry["stage"] == "data/aloha_transfer_cube" and entry["seconds"] >= 1.0
+    assert entry["note"] == "goes on from its kept episodes"
+
+
 def test_a_record_keeps_an_evaluation_done_without_its_outputs_and_what_only_it_needed_is_not_run(tmp_path):
     """The records (benchmarks/records/study_<preset> for cpu/gpu): an evaluation is done by its record while the
     command and the steps of any checkpoint still present agree; a pretraining run or recording read only by recorded
