@@ -393,6 +393,7 @@ class StageLog:
     def __init__(self, records: Path, invocation: dict, out: Path | None = None):
         self.path = records / "stage_log.jsonl"
         self.invocation = invocation["id"]
+        self.commit = invocation["commit"]  # the code this invocation runs: its stages' records name it
         records.mkdir(parents=True, exist_ok=True)
         if out is not None:
             adopt_logs(out, records)
@@ -425,9 +426,10 @@ def adopt_logs(out: Path, records: Path) -> None:
             old.rename(old.with_suffix(".jsonl.adopted"))
 
 
-def write_record(stage: Stage, logs: Path) -> None:
+def write_record(stage: Stage, logs: Path, commit: str | None) -> None:
     """Keep what a stage that has run to its end measured (see the module docstring); a record that says the same
-    is left as it is."""
+    is left as it is. `commit`: the code that ran it, the commit its invocation started at (None: outputs of a
+    driver from before the records, made by code unknown)."""
     if stage.records is None or not stage.outputs_finished():
         return
     if stage.kind == "data":
@@ -442,7 +444,7 @@ def write_record(stage: Stage, logs: Path) -> None:
     if all(old.get(k) == v for k, v in rec.items()):
         return
     stage.record_path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(stage.record_path, json.dumps({"stage": stage.id, "commit": git_commit(),
+    write_atomic(stage.record_path, json.dumps({"stage": stage.id, "commit": commit,
                                                 "at": time.strftime("%Y-%m-%dT%H:%M:%S"), **rec}, indent=1) + "\n")
 
 
@@ -490,7 +492,7 @@ def run_stage(stage: Stage, logs: Path, timings: dict, log: StageLog) -> None:
         write_atomic(stage.output / "stage_command.json", json.dumps(
             {"cmd": stage.cmd, "checkpoint_steps": [checkpoint_step(c) for c in stage.checkpoints]}, indent=1))
     log.write(stage, "resumed" if resumed else "ran", time.time() - t0)
-    write_record(stage, logs)
+    write_record(stage, logs, log.commit)
 
 
 def parse_train_log(text: str) -> list[dict]:
@@ -569,7 +571,7 @@ def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
         if stage.done():
             print(f"[study] {stage.id}: done, skipped", flush=True)
             log.write(stage, "skipped")
-            write_record(stage, logs)  # outputs of a driver from before the records
+            write_record(stage, logs, None)  # outputs of a driver from before the records
         elif not needed(stage, every_stage):
             print(f"[study] {stage.id}: not needed, skipped: every stage that reads it is recorded", flush=True)
             log.write(stage, "not needed")

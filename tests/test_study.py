@@ -124,6 +124,9 @@ def test_a_finished_stage_is_skipped_and_the_report_writes_its_section(tmp_path)
     driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
     assert [(e["stage"], e["status"]) for e in statuses(out / 'records')] == [("data/ogbench_cube", "ran")]
     assert (out / "data" / "ogbench_cube" / "meta" / "info.json").is_file()
+    (invocation,) = [json.loads(line) for line in (out / "records" / "invocations.jsonl").read_text().splitlines()]
+    record = json.loads((out / "records" / "data" / "ogbench_cube.json").read_text())
+    assert record["total_episodes"] == 4 and record["commit"] == invocation["commit"]  # the code that ran it
     driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
     assert [(e["stage"], e["status"]) for e in statuses(out / 'records')] == [("data/ogbench_cube", "skipped")]
     # A stage whose inputs are missing waits (it is not run, and not an error).
