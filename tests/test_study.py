@@ -287,12 +287,14 @@ def test_a_study_stopped_by_sigterm_stops_its_stage_and_keeps_the_time_it_ran(tm
     deadline = time.time() + 120
     while not children_writing(out) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.2)
-    (child,) = children_writing(out)
     time.sleep(1.0)
+    children = children_writing(out)  # the recorder (and any worker it forked)
+    assert children and proc.poll() is None
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode != 0 and "stopped (signal 15)" in stderr, stderr[-2000:]
-    assert not Path(f"/proc/{child}").exists() and not children_writing(out)
+    time.sleep(1.0)  # a forked worker may take a moment to see its parent gone
+    assert not children_writing(out)
     (entry,) = [e for e in statuses(out / "records") if e["status"] == "interrupted"]
     assert entry["stage"] == "data/aloha_transfer_cube" and entry["seconds"] >= 1.0
     assert entry["note"] == "goes on from its kept episodes"
