@@ -237,8 +237,30 @@ def sample_breakdown(a, delta_timestamps: dict | None, backend: str, batch: int,
     return out
 
 
+def preload_ms(a, cfg, batch: int, indices: list[int]) -> float:
+    """Per-sample cost of the policy's own state and action windows (preload_state_actions: built in the training
+    process from memory, lerobot_psg/pretrain/preloaded_windows.py), in batches of `batch` of `indices`."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from lerobot_psg.pretrain.preloaded_windows import PreloadedWindows
+    from lerobot_psg.pretrain.processor_psg_world_model import make_psg_world_model_pre_post_processors
+
+    meta = LeRobotDatasetMetadata(a.repo_id, root=a.root)
+    normalize, _ = make_psg_world_model_pre_post_processors(cfg, meta.stats)
+    windows = PreloadedWindows(cfg.state_keys, a.root, normalize, cfg.num_frames, cfg.frameskip)
+    index = torch.as_tensor(indices)
+    windows.windows(index[:batch], "cpu")  # warm
+    times = [timed(windows.windows, index[i:i + batch], "cpu")[1] / len(index[i:i + batch])
+             for i in range(0, len(index), batch)]
+    return 1000 * statistics.fmean(times)
+
+
 def breakdowns(a, cfg, backend: str, batch: int) -> dict:
-    """The sample breakdown with the plugin's windowed keys and with every observation.* key windowed."""
+    """The sample breakdown three ways: the plugin's windows now (LeRobot windows the camera, the policy builds
+    the state and action windows from memory: preload_state_actions), the plugin's keys all windowed by LeRobot
+    (preload_state_actions=false), and every observation.* key windowed (LeRobot's rule for other policies)."""
+    import dataclasses
     import random
 
     from lerobot.datasets import factory
@@ -250,8 +272,15 @@ def breakdowns(a, cfg, backend: str, batch: int) -> dict:
     every_observation = getattr(resolve, "__wrapped__", resolve)  # LeRobot's own rule, under the plugin's wrapper
     rng = random.Random(0)
     indices = [rng.randrange(meta.total_frames) for _ in range(a.samples)]
-    return dict(plugin=sample_breakdown(a, resolve(cfg, meta), backend, batch, indices),
-                every_observation=sample_breakdown(a, every_observation(cfg, meta), backend, batch, indices))
+    lerobot_windows = dataclasses.replace(cfg, preload_state_actions=False)
+    modes = dict(plugin=sample_breakdown(a, resolve(lerobot_windows, meta), backend, batch, indices),
+                 every_observation=sample_breakdown(a, every_observation(cfg, meta), backend, batch, indices))
+    if cfg.preload_state_actions:
+        preloaded = sample_breakdown(a, resolve(cfg, meta), backend, batch, indices)
+        preloaded["preload_ms"] = preload_ms(a, cfg, batch, indices)
+        preloaded["batch_ms"] += batch * preloaded["preload_ms"]
+        modes = dict(preloaded=preloaded, **modes)
+    return modes
 
 
 # --- machine ----------------------------------------------------------------------------------------------------
@@ -327,26 +356,41 @@ def table(result: dict) -> str:
     return "\n".join(lines)
 
 
+BREAKDOWN_MODES = {  # column order; a JSON from before the preload has no `preloaded` mode
+    "preloaded": "camera by LeRobot, state and action from memory (default)",
+    "plugin": "the plugin's keys by LeRobot (preload_state_actions=false)",
+    "every_observation": "every observation.* key by LeRobot",
+}
+
+
 def breakdown_table(result: dict) -> str:
     def cell(mode: dict, key: str) -> str:  # a key that is not windowed is not queried on its own: no cost to show
         return f"{mode['hf_query_ms'][key]:.2f}" if key in mode["hf_query_ms"] else "-"
 
     lines = []
-    for backend, modes in result["breakdown"].items():
-        plugin, every = modes["plugin"], modes["every_observation"]
-        keys = sorted(set(plugin["hf_query_ms"]) | set(every["hf_query_ms"]))
-        lines += [f"Per sample, {backend}, mean of {plugin['samples']} samples (ms): windowing the plugin's "
-                  f"{len(plugin['windowed_keys'])} keys vs every observation.* key ({len(every['windowed_keys'])})",
-                  "", "| piece | plugin's keys | every observation.* key |", "|---|---|---|"]
-        rows = [("row fetch", "row_ms"), ("query indices", "query_indices_ms"), ("timestamp query", "timestamps_ms"),
-                ("video decode", "video_ms")]
-        lines += [f"| {name} | {plugin[k]:.2f} | {every[k]:.2f} |" for name, k in rows]
-        lines += [f"| HF query `{k}` | {cell(plugin, k)} | {cell(every, k)} |" for k in keys]
-        lines += [f"| HF queries, all | {plugin['hf_query_total_ms']:.2f} | {every['hf_query_total_ms']:.2f} |",
-                  f"| **whole sample** (`dataset[i]`) | **{plugin['sample_ms']:.2f}** | **{every['sample_ms']:.2f}** |",
-                  f"| default_collate of {result['settings']['batch']} | {plugin['collate_ms']:.2f} | "
-                  f"{every['collate_ms']:.2f} |",
-                  f"| one batch (batch x sample + collate) | {plugin['batch_ms']:.1f} | {every['batch_ms']:.1f} |", ""]
+    for backend, by_mode in result["breakdown"].items():
+        modes = [(name, by_mode[name]) for name in BREAKDOWN_MODES if name in by_mode]
+        keys = sorted(set().union(*(m["hf_query_ms"] for _, m in modes)))
+        first = modes[0][1]
+        lines += [f"Per sample, {backend}, mean of {first['samples']} samples (ms), by what builds the windows "
+                  "(keys windowed by LeRobot: " + "; ".join(f"{BREAKDOWN_MODES[n].split(' (')[0]}: "
+                                                           f"{len(m['windowed_keys'])}" for n, m in modes) + ")", "",
+                  "| piece | " + " | ".join(BREAKDOWN_MODES[n] for n, _ in modes) + " |",
+                  "|---|" + "---|" * len(modes)]
+
+        def row(name: str, fmt) -> str:
+            return f"| {name} | " + " | ".join(fmt(m) for _, m in modes) + " |"
+
+        for name, k in (("row fetch", "row_ms"), ("query indices", "query_indices_ms"),
+                        ("timestamp query", "timestamps_ms"), ("video decode", "video_ms")):
+            lines.append(row(name, lambda m, k=k: f"{m[k]:.2f}"))
+        lines += [row(f"HF query `{k}`", lambda m, k=k: cell(m, k)) for k in keys]
+        lines += [row("HF queries, all", lambda m: f"{m['hf_query_total_ms']:.2f}"),
+                  row("**whole sample** (`dataset[i]`, in a worker)", lambda m: f"**{m['sample_ms']:.2f}**"),
+                  row("state and action windows from memory (in the training process)",
+                      lambda m: f"{m['preload_ms']:.3f}" if "preload_ms" in m else "-"),
+                  row(f"default_collate of {result['settings']['batch']}", lambda m: f"{m['collate_ms']:.2f}"),
+                  row("one batch (batch x (sample + windows) + collate)", lambda m: f"{m['batch_ms']:.1f}"), ""]
     return "\n".join(lines)
 
 

@@ -110,11 +110,17 @@ def test_tiny_run_end_to_end(video_dataset, tmp_path):
     assert run["windows"] == 2 and run["updt_s"] > 0 and run["step_s"] > 0 and run["frames_per_s"] > 0
     assert run["pct_of_model_only"] == pytest.approx(100 * run["frames_per_s"] / result["model_only"]["frames_per_s"])
     assert "--policy.model_size=tiny" in run["cmd"] and "--dataset.video_backend=pyav" in run["cmd"]
-    plugin, every = result["breakdown"]["pyav"]["plugin"], result["breakdown"]["pyav"]["every_observation"]
-    # The plugin windows its camera, its state key and the action; LeRobot's rule adds observation.ee_pos.
+    modes = result["breakdown"]["pyav"]
+    preloaded, plugin, every = modes["preloaded"], modes["plugin"], modes["every_observation"]
+    # By default LeRobot windows the camera alone (the policy builds the state and action windows from memory);
+    # without the preload the plugin's keys: camera, state key, action; LeRobot's rule adds observation.ee_pos.
+    assert preloaded["windowed_keys"] == ["observation.images.top"] and not preloaded["hf_query_ms"]
+    assert preloaded["preload_ms"] > 0
+    assert preloaded["batch_ms"] == pytest.approx(4 * (preloaded["sample_ms"] + preloaded["preload_ms"])
+                                                  + preloaded["collate_ms"])
     assert plugin["windowed_keys"] == ["action", "observation.images.top", "observation.state"]
     assert set(every["windowed_keys"]) - set(plugin["windowed_keys"]) == {"observation.ee_pos"}
-    for mode in (plugin, every):
+    for mode in (preloaded, plugin, every):
         assert all(mode[k] > 0 for k in ("row_ms", "video_ms", "timestamps_ms", "sample_ms", "collate_ms"))
         assert all(v > 0 for v in mode["hf_query_ms"].values()) and "observation.images.top" not in mode["hf_query_ms"]
     assert "observation.ee_pos" in every["hf_query_ms"] and "observation.ee_pos" not in plugin["hf_query_ms"]
@@ -123,3 +129,4 @@ def test_tiny_run_end_to_end(video_dataset, tmp_path):
     text = md.read_text()
     assert "<!-- pipeline_throughput:begin -->" in text and "% of model-only" in text
     assert "| lerobot-train pyav | 1 |" in text and "| video decode |" in text and result["command"] in text
+    assert "| state and action windows from memory (in the training process) | " in text

@@ -189,7 +189,7 @@ def test_config_errors_reach_the_cli_user(synthetic_dataset, tmp_path):
 def test_non_finite_loss_stops_and_names_the_term(synthetic_dataset):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    policy = make(synthetic_dataset)
+    policy = make(synthetic_dataset, preload_state_actions=False)  # the NaN is put in the batch's own windows
     meta_cfg = policy.config
     ds = LeRobotDataset("local/synthetic_arm", root=synthetic_dataset,
                         delta_timestamps={k: [i / 10 for i in meta_cfg.observation_delta_indices]
@@ -251,10 +251,13 @@ def test_lerobot_windows_only_the_keys_the_world_model_reads(synthetic_dataset, 
 
     meta = LeRobotDatasetMetadata("local/synthetic_arm", root=synthetic_dataset)
     assert "observation.ee_pos" in meta.features
-    windows = resolve_delta_timestamps(PSGWorldModelConfig(frameskip=2), meta)
+    # By default the policy builds the state and action windows itself (preload_state_actions): the camera alone.
+    assert set(resolve_delta_timestamps(PSGWorldModelConfig(frameskip=2), meta)) == {"observation.images.top"}
+    windows = resolve_delta_timestamps(PSGWorldModelConfig(frameskip=2, preload_state_actions=False), meta)
     assert set(windows) == {"observation.images.top", "observation.state", "action"}
     assert len(windows["observation.images.top"]) == 4 and len(windows["action"]) == 6
-    grounded_on_ee = PSGWorldModelConfig(frameskip=2, state_keys=["observation.state", "observation.ee_pos"])
+    grounded_on_ee = PSGWorldModelConfig(frameskip=2, state_keys=["observation.state", "observation.ee_pos"],
+                                         preload_state_actions=False)
     assert "observation.ee_pos" in resolve_delta_timestamps(grounded_on_ee, meta)
 
     two_cameras = make_synthetic_dataset(tmp_path / "two", num_episodes=1, length=12, extra_cameras=("side",))

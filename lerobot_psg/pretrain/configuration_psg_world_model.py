@@ -61,6 +61,10 @@ class PSGWorldModelConfig(PreTrainedConfig):
     joint_indices: list[int] | None = None  # entries of observation.state that are joint angles q; None: all
     num_frames: int = 4  # T = C + 1
     frameskip: int = 5  # env steps between model frames; also the action chunk length per model step
+    # State and action windows from an in-memory copy of those columns instead of LeRobot's per-key queries (the
+    # same tensors, less CPU per sample: lerobot_psg/pretrain/preloaded_windows.py); LeRobot windows the camera.
+    # A policy made without its dataset reads the windows its batches bring, as with false.
+    preload_state_actions: bool = True
 
     # Objective
     sigreg_weight: float = 0.09
@@ -115,10 +119,11 @@ class PSGWorldModelConfig(PreTrainedConfig):
         return None
 
     def windowed_keys(self, ds_meta) -> set[str]:
-        """What the world model reads as windows: its camera, its state keys, the action. LeRobot windows only these
-        (lerobot_psg/dataset_windows.py); other keys (probe targets, other cameras) stay single frames, unread."""
-        return {pick_camera(self.camera_key, list(ds_meta.camera_keys), read_recording_meta(ds_meta.root)),
-                *self.state_keys, "action"}
+        """What LeRobot windows for the world model (lerobot_psg/dataset_windows.py): its camera, and its state keys
+        and the action unless the policy builds their windows itself (preload_state_actions); other keys (probe
+        targets, other cameras) stay single frames, unread."""
+        camera = pick_camera(self.camera_key, list(ds_meta.camera_keys), read_recording_meta(ds_meta.root))
+        return {camera} if self.preload_state_actions else {camera, *self.state_keys, "action"}
 
     @property
     def drop_n_last_frames(self) -> int:

@@ -16,6 +16,8 @@ from lerobot_psg.errors import CheckpointError, NotAPolicyError
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig, pick_camera
 from lerobot_psg.recording_meta import RECORDING_FILE, read_recording_meta
 from lerobot_psg.training_rng import TrainingRNG, TrainingRNGMixin
+from lerobot_psg.pretrain.preloaded_windows import PreloadedWindows
+from lerobot_psg.pretrain.processor_psg_world_model import make_psg_world_model_pre_post_processors
 from lerobot_psg.pretrain.statistics import delta_q_statistics, episode_lengths
 from lerobot_psg.world_model.model import WorldModel
 from lerobot_psg.world_model.window import chunk_actions
@@ -63,10 +65,16 @@ class PSGWorldModelPolicy(TrainingRNGMixin, PreTrainedPolicy):
         self.config = config
         self.model = WorldModel(config.to_world_model_config())
         self.training_rng = TrainingRNG()
+        # Not a module or buffer: training data, never part of the checkpoint.
+        self._preloaded: PreloadedWindows | None = None
         if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
             self._check_episode_lengths(Path(dataset_meta.root))
             if self.model.cfg.objective.horizons:
                 self._set_delta_q_statistics(Path(dataset_meta.root), dataset_stats)
+            if config.preload_state_actions:
+                normalize, _ = make_psg_world_model_pre_post_processors(config, dataset_stats)
+                self._preloaded = PreloadedWindows(config.state_keys, dataset_meta.root, normalize,
+                                                   config.num_frames, config.frameskip)
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
@@ -119,6 +127,16 @@ class PSGWorldModelPolicy(TrainingRNGMixin, PreTrainedPolicy):
         if images.ndim != 5:
             raise ValueError(f"expected {cfg.camera_key} of shape (B, T, C, H, W) from the dataset's delta "
                              f"timestamps, got {tuple(images.shape)}")
+        if self._preloaded is not None and "index" in batch:  # lerobot-train: LeRobot windowed the camera alone
+            batch = {**batch, **self._preloaded.windows(batch["index"], images.device)}
+        elif batch["action"].ndim != 3:
+            raise ValueError(
+                f"expected action windows of shape (B, {len(cfg.action_delta_indices)}, A), got "
+                f"{tuple(batch['action'].shape)}: with preload_state_actions=true the policy builds the state and "
+                "action windows itself, from the dataset it was made with (lerobot-train passes it) and each "
+                "sample's 'index'; this policy has no dataset or the batch no 'index'. Make it with its dataset "
+                "(make_policy(cfg, ds_meta=...)), or pass --policy.preload_state_actions=false so that LeRobot "
+                "windows every key.")
         actions = chunk_actions(batch["action"], cfg.frameskip)  # (B, T-1, f*A): the window's action chunks
         # LeRobot returns 1-element features (e.g. a gripper opening) without their feature axis: restore it.
         state = torch.cat([batch[k] if batch[k].ndim == 3 else batch[k].unsqueeze(-1) for k in cfg.state_keys],
