@@ -16,9 +16,9 @@ Every stage is one call of the project's own CLIs, printed before it runs:
 
 A finished stage is skipped, so the same command run again goes on where it stopped (over several sittings); a
 pretraining run stopped mid-way resumes from its last checkpoint with LeRobot's --resume. Stopping the driver
-(Ctrl-C, or `kill`: SIGTERM) stops the running stage's CLI with it, and the stage log keeps the time it had. A second invocation on
-the same --out may run beside it (on the core the first leaves idle): a stage is locked while it runs, and the
-other skips it as busy.
+(Ctrl-C, or `kill`: SIGTERM) stops the running stage's CLI with it, and the stage log keeps the time it had. A
+second invocation on the same --out may run beside it (on the core the first leaves idle): a stage is locked while
+it runs, and the other skips it as busy.
 
 What a finished stage measured is kept apart from its outputs, in --records (for the cpu and gpu presets
 benchmarks/records/study_<preset>/, committed with the code; for smoke <out>/records): one small JSON per stage
