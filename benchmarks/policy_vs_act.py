@@ -58,7 +58,7 @@ import numpy as np
 
 from aloha_eval import lerobot_eval_aloha_fast
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
-from aloha_transfer_cube import stop_child, stopped_by_sigterm  # noqa: E402
+from aloha_transfer_cube import default_sigint, stop_child, stopped_by_sigterm  # noqa: E402
 from results_section import REPO, busy_cores, git_commit, machine, shown, write_section  # noqa: E402
 
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS  # noqa: E402
@@ -78,7 +78,8 @@ def run_logged(cmd: list, log: Path, timeout: float | None = None) -> float:
     when the time is up and return normally: for ACT that is the budget, not a failure."""
     t0 = time.time()
     with open(log, "w") as f:
-        proc = subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=default_sigint)
         try:
             code = proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:

@@ -90,7 +90,8 @@ def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
     print(f"\n[{stage}] " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)
     t0 = time.time()
     with open(log, "wb") as f:
-        proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                preexec_fn=default_sigint)
         try:
             while chunk := proc.stdout.read1(4096):
                 f.write(chunk)
@@ -110,6 +111,13 @@ def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
         tail = log.read_text().splitlines()[-25:]
         raise SystemExit(f"[{stage}] failed (exit {returncode}); last lines of {log}:\n" + "\n".join(tail))
     print(f"[{stage}] done in {timings[stage]:.0f} s (log: {log})", flush=True)
+
+
+def default_sigint() -> None:
+    """In a stage's CLI before it starts (Popen's preexec_fn): SIGINT back to its default. A driver started in the
+    background by a shell (`nohup ... &`) has SIGINT ignored, and a child inherits that, so stop_child's SIGINT would
+    wait out its grace and end in SIGKILL, with no KeyboardInterrupt cleanup and, for a budgeted run, past its budget."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def stop_child(proc: subprocess.Popen, grace_s: float = 30.0, group: bool = False) -> None:

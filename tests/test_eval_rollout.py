@@ -92,8 +92,8 @@ def test_action_chunks_match_the_pretraining_stage_layout():
         "action": torch.as_tensor(per_frame[start:start + c * f])[None],  # action_delta_indices = 0..C*f-1
     }
     cfg = SimpleNamespace(camera_key="observation.images.top", num_frames=c + 1, frameskip=f,
-                          state_keys=["observation.state"], joint_indices=None, preload_state_actions=False)
-    expected = PSGWorldModelPolicy._tensors(SimpleNamespace(config=cfg), batch)["actions"][0].numpy()
+                          state_keys=["observation.state"], joint_indices=None)
+    expected = PSGWorldModelPolicy._tensors(SimpleNamespace(config=cfg, _preloaded=None), batch)["actions"][0].numpy()
     np.testing.assert_array_equal(action_chunks(per_frame, np.array([start]), c, f)[0], expected)
 
 

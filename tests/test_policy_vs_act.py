@@ -313,8 +313,9 @@ def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_pat
     import threading
     import time
 
-    pid_file = tmp_path / "child.pid"
-    child = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
+    pid_file, stopped_by = tmp_path / "child.pid", tmp_path / "stopped_by"
+    child = (f"import os, time\nopen({str(pid_file)!r}, 'w').write(str(os.getpid()))\ntry:\n    time.sleep(120)\n"
+             f"except KeyboardInterrupt:\n    open({str(stopped_by)!r}, 'w').write('SIGINT')\n")
 
     def sigterm_once_started():
         while not pid_file.is_file() or not pid_file.read_text():
@@ -322,11 +323,15 @@ def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_pat
         os.kill(os.getpid(), signal.SIGTERM)
 
     before = signal.getsignal(signal.SIGTERM)
-    threading.Thread(target=sigterm_once_started, daemon=True).start()
-    t0 = time.time()
-    with pytest.raises(KeyboardInterrupt), pva.stopped_by_sigterm():
-        pva.run_logged([sys.executable, "-c", child], tmp_path / "run.log")
-    assert time.time() - t0 < 60
+    ignored = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in a driver started by `nohup ... &`
+    try:
+        threading.Thread(target=sigterm_once_started, daemon=True).start()
+        with pytest.raises(KeyboardInterrupt), pva.stopped_by_sigterm():
+            pva.run_logged([sys.executable, "-c", child], tmp_path / "run.log")
+    finally:
+        signal.signal(signal.SIGINT, ignored)
+    # It stopped as Ctrl-C stops it (its KeyboardInterrupt ran), not by the SIGKILL after the grace.
+    assert stopped_by.read_text() == "SIGINT"
     pid = int(pid_file.read_text())
     with pytest.raises(ProcessLookupError):
         os.killpg(pid, 0)  # its session's group is gone (it was reaped: no zombie left either)
