@@ -26,8 +26,9 @@ eval here never passes, and a checkpoint whose input_features lack it is never f
 
 Each (method, seed) is one folder under `--out` with `result.json`, and the same result is kept in `--records`
 (benchmarks/records/policy_vs_act/<run>.json, committed with the code, so a finished run outlives its outputs on a
-new machine); a finished run is skipped, so the study goes on where it stopped when the same command is rerun; with `--hours H` (the sitting's length) a run starts only if the
-longest finished run of its method still fits, since a stopped run starts over. `--report` writes the table and the
+new machine); a finished run is skipped, so the study goes on where it stopped when the same command is rerun; with
+`--hours H` (the sitting's length) a run starts only if the longest finished run of its method (for a psg_jepa
+method without one, of any psg_jepa method) still fits, since a stopped run starts over. `--report` writes the table and the
 plot into docs/results.md (between the policy_vs_act markers) from whatever runs are finished. Time ACT on an
 otherwise idle machine: it trains for a wall-clock budget; the psg_jepa runs take their preset's steps whatever
 the time, so their success may be measured beside other work (the report names such runs).
@@ -275,9 +276,18 @@ def act_budget_s(a, seed: int) -> tuple[float, str]:
 
 
 def expected_run_s(a, method: str) -> float | None:
-    """A run's expected wall time (training + eval): the longest finished run of the same method and readout."""
-    times = [r["train_seconds"] + r["eval_seconds"] for r in finished_runs(a, run_name(method, "*", a.readout))]
-    return max(times) if times else None
+    """A run's expected wall time (training + eval): the longest finished run of the same method and readout; for
+    a psg_jepa method that has none yet, the longest of the other psg_jepa methods' (the same pipeline; an encoder
+    of its own to pretrain at most adds what random init skips, so the longest is the estimate to use)."""
+    def longest(m: str) -> float | None:
+        times = [r["train_seconds"] + r["eval_seconds"] for r in finished_runs(a, run_name(m, "*", a.readout))]
+        return max(times) if times else None
+
+    own = longest(method)
+    if own is not None or method == "act":
+        return own
+    others = [t for m in METHODS if m not in ("act", method) and (t := longest(m)) is not None]
+    return max(others) if others else None
 
 
 def fits_in_sitting(a, method: str, seed: int, deadline: float | None) -> bool:
@@ -495,7 +505,8 @@ def main() -> None:
     p.add_argument("--report", action="store_true", help="only write the table and plot of the finished runs")
     p.add_argument("--hours", type=float, default=None,
                    help="the length of this sitting: a run (it starts over when stopped) starts only if the longest "
-                        "finished run of its method still fits in what is left")
+                        "finished run of its method (a psg_jepa method without one: of any psg_jepa method) still "
+                        "fits in what is left")
     a = p.parse_args()
     if a.report:
         return report(a)

@@ -264,13 +264,16 @@ def test_a_sitting_starts_a_run_only_if_the_longest_finished_run_of_its_method_f
         (tmp_path / name / "result.json").write_text(json.dumps({"train_seconds": seconds, "eval_seconds": 300.0}))
     a = SimpleNamespace(out=tmp_path, readout=None, records=None)
     now = time.time()
-    assert pva.expected_run_s(a, "psg") == 2900.0 and pva.expected_run_s(a, "lewm") is None
+    # lewm has no run yet: the longest psg_jepa run stands in for it (the same pipeline); ACT has only its own.
+    assert pva.expected_run_s(a, "psg") == 2900.0 and pva.expected_run_s(a, "lewm") == 2900.0
+    assert pva.expected_run_s(a, "act") is None
     assert pva.fits_in_sitting(a, "psg", 2, None)  # no --hours: everything runs
     assert pva.fits_in_sitting(a, "psg", 2, now + 3000)
     assert not pva.fits_in_sitting(a, "psg", 2, now + 2800)
     assert "psg_s2: expected 48 min" in capsys.readouterr().out
     assert pva.fits_in_sitting(a, "psg", 1, now - 10)  # finished: returned from its result, whatever the time
-    assert pva.fits_in_sitting(a, "lewm", 0, now + 60) and not pva.fits_in_sitting(a, "lewm", 0, now - 1)
+    assert pva.fits_in_sitting(a, "lewm", 0, now + 3000) and not pva.fits_in_sitting(a, "lewm", 0, now + 60)
+    assert pva.fits_in_sitting(a, "act", 0, now + 60) and not pva.fits_in_sitting(a, "act", 0, now - 1)
     cls = SimpleNamespace(out=tmp_path, readout="cls", records=None)  # the readout runs are timed on their own
     assert pva.expected_run_s(cls, "psg") == 800.0 and pva.fits_in_sitting(cls, "psg", 1, now + 900)
 
