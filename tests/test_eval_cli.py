@@ -70,6 +70,9 @@ def test_probe_cli_compares_checkpoints_and_baselines(workdir):
     assert set(payload["results"]["pair"]) == {"Action", "StateChange"}
     assert not set(payload["split"]["train_episodes"]) & set(payload["split"]["test_episodes"])
     assert payload["split"]["test_episodes"] == [4, 5]  # exactly the episodes eval_split held out of pretraining
+    # The report says how many of the episodes read each encoder was pretrained on (the other 2 are the test).
+    assert payload["split"]["leak_check"] == ("test = the 2 episodes no compared encoder was pretrained on (of the 6 "
+                                              "episodes read, pretrained on by psg: 4, lewm: 4)")
     assert payload["pair_stride"] == 2  # the checkpoints' frameskip
     cell = payload["results"]["single"]["state"]["psg"]
     assert {"linear", "mlp"} <= set(cell) and "r2" in cell["linear"]

@@ -89,21 +89,23 @@ def held_out_split(encoders, table, repo_id: str, test_fraction: float, seed: in
                             + (f" (unknown training data: {unknown})" if unknown else ""))
     union = np.unique(np.concatenate(list(seen.values())))
     unseen = np.setdiff1d(ids, union)
-    summary = ", ".join(f"{k}: {len(v)}" for k, v in seen.items())
+    # Counted among the episodes read (the probe reads its fit episodes too), not among the test episodes.
+    summary = f"of the {len(ids)} episodes read, pretrained on by " + ", ".join(f"{k}: {len(v)}"
+                                                                             for k, v in seen.items())
     if allow_trained_episodes:
         train, test = split_episodes(ids, test_fraction, seed)
         n_leak = len(np.intersect1d(test, union))
         return EpisodeSplit(train, test, f"OVERRIDDEN (--allow_trained_episodes): {n_leak} of {len(test)} test "
-                                         f"episodes were pretraining episodes (episodes seen per encoder: {summary})")
+                                         f"episodes were pretraining episodes ({summary})")
     if len(unseen) == 0:
         raise ValueError(f"every episode of {table.root} that is evaluated was used to pretrain the compared "
-                         f"encoders (episodes seen per encoder: {summary}); scoring them measures memorization. "
+                         f"encoders ({summary}); scoring them measures memorization. "
                          + HOLD_OUT_FIX)
     train = np.setdiff1d(ids, unseen)
     if len(train) == 0:
         train, unseen = split_episodes(unseen, test_fraction, seed)
     return EpisodeSplit(train, unseen, f"test = the {len(unseen)} episodes no compared encoder was pretrained on "
-                                       f"(episodes seen per encoder: {summary})")
+                                       f"({summary})")
 
 
 def resolve_camera(table, encoders, explicit: str | None):
