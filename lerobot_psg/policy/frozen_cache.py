@@ -23,7 +23,7 @@ from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 from lerobot_psg.policy.encoded_dataset import READOUT_OUTPUT, encode_table, encoded_key, read_encoded_meta
 from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy, check_finite
 from lerobot_psg.policy.processor_psg_jepa import make_psg_jepa_pre_post_processors
-from lerobot_psg.pretrain.statistics import read_columns
+from lerobot_psg.pretrain.statistics import episode_bounds, read_columns
 
 
 @dataclass
@@ -39,14 +39,6 @@ class CachedInputs:
 
     def __len__(self) -> int:
         return len(self.action)
-
-
-def episode_bounds(episode: np.ndarray) -> tuple[Tensor, Tensor]:
-    """First and last position of each frame's episode (frames are in episode order)."""
-    starts = np.r_[0, np.flatnonzero(np.diff(episode)) + 1]
-    ends = np.r_[starts[1:], len(episode)] - 1
-    lengths = ends - starts + 1
-    return torch.as_tensor(np.repeat(starts, lengths)), torch.as_tensor(np.repeat(ends, lengths))
 
 
 @torch.no_grad()

@@ -20,7 +20,7 @@ from torch import Tensor
 
 from lerobot.utils.constants import ACTION
 
-from lerobot_psg.pretrain.statistics import read_columns
+from lerobot_psg.pretrain.statistics import episode_bounds, read_columns
 from lerobot_psg.world_model.window import action_offsets, frame_offsets
 
 
@@ -39,12 +39,7 @@ class PreloadedWindows:
         self.state_keys = list(state_keys)
         self.columns = {k: normalized[k].cpu() for k in [*state_keys, ACTION]}  # indexed on the CPU, moved per batch
         self.index = torch.as_tensor(columns["index"], dtype=torch.long)
-        episode = np.asarray(columns["episode_index"])
-        starts = np.r_[0, np.flatnonzero(np.diff(episode)) + 1]
-        ends = np.r_[starts[1:], len(episode)] - 1
-        lengths = ends - starts + 1
-        self.first = torch.as_tensor(np.repeat(starts, lengths))
-        self.last = torch.as_tensor(np.repeat(ends, lengths))
+        self.first, self.last = episode_bounds(np.asarray(columns["episode_index"]))
         self.frames = torch.as_tensor(frame_offsets(num_frames, frameskip))
         self.actions = torch.as_tensor(action_offsets(num_frames, frameskip))
 

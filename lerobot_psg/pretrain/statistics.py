@@ -50,6 +50,16 @@ def read_columns(root: Path, columns: list[str]) -> dict[str, np.ndarray]:
     return {c: np.concatenate([t[c] for t in tables])[order] for c in columns}
 
 
+def episode_bounds(episode: np.ndarray):
+    """First and last position (torch tensors) of each frame's episode, for frames in episode order."""
+    import torch
+
+    starts = np.r_[0, np.flatnonzero(np.diff(episode)) + 1]
+    ends = np.r_[starts[1:], len(episode)] - 1
+    lengths = ends - starts + 1
+    return torch.as_tensor(np.repeat(starts, lengths)), torch.as_tensor(np.repeat(ends, lengths))
+
+
 def iter_episodes(root: Path, columns: list[str]):
     """Yield (episode_index, {column: array in frame order}) one episode at a time, reading one data file at a time.
 
