@@ -138,6 +138,8 @@ def test_plan_cli_sweeps_epochs_fractions_and_seeds(workdir):
     assert len(cell["success"]) == 2 and 0.0 <= cell["success_mean"] <= 1.0
     assert len(payload["goal_instances"]) == 4 and "random policy" in proc.stdout
     assert (out / "plan_vs_epochs.png").is_file() and (out / "plan_vs_data.png").is_file()
+    # The closed loop shows its own progress: 2 encoders x 2 fractions x 2 seeds x 2 epoch counts x 4 goals.
+    assert "GC-IDM goal episodes: 100%" in proc.stderr and "64/64" in proc.stderr
 
 
 @pytest.mark.slow

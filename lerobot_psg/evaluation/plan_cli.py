@@ -217,6 +217,9 @@ def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_id
     results: dict = {}
     bar = tqdm(total=len(encoders) * len(fractions) * len(seeds) * max(epochs), desc="training planners",
                unit="epoch")
+    # The closed loop takes longer than the training here: without its own bar the training's seemed to hang.
+    goals = tqdm(total=len(encoders) * len(fractions) * len(seeds) * len(epochs) * len(episodes),
+                 desc="GC-IDM goal episodes", unit="episode", disable=not episodes)
     for enc in encoders:
         data = PlannerData(latents[enc.label], actions, episode, cfg.chunk)
         per_enc = results.setdefault(enc.label, {})
@@ -232,7 +235,8 @@ def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_id
                                            cfg.device))
                     if episodes:
                         policy = GCIDMPolicy(enc, planner, mean, std, cfg.chunk, cfg.device)
-                        rate, ms, _ = timed_success_rate(policy, episodes, cfg.max_steps, cfg.execute)
+                        rate, ms, _ = timed_success_rate(policy, _counted(episodes, goals), cfg.max_steps,
+                                                         cfg.execute)
                         cell[str(e)]["success"].append(rate)
                         cell[str(e)]["ms_per_step"].append(ms)
             for e in cell.values():
@@ -242,6 +246,7 @@ def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_id
                 e["offline_mse_mean"], e["offline_mse_std"] = _mean_std(e["offline_mse"])
             per_enc[str(frac)] = cell
     bar.close()
+    goals.close()
     return results
 
 
