@@ -205,6 +205,12 @@ def test_report_says_act_trains_on_the_copy(tmp_path, monkeypatch):
     assert "other work on the machine at their start or end" in written["body"]
     assert "psg_cls_s0 (1.0 cores busy)" in written["body"]
 
+    # Before any ACT run has finished the report does not guess what ACT trained on or its budget.
+    (tmp_path / "runs" / "act_s0" / "result.json").unlink()
+    pva.report(args)
+    assert "No ACT run has finished yet." in written["body"] and "environment_state" not in written["body"]
+    assert "no ACT run yet, so no training budget for ACT" in written["body"] and "a None" not in written["body"]
+
 
 def test_a_readout_run_reuses_the_encoder_of_the_preset_run(tmp_path, monkeypatch):
     preset = json.loads(pva.PRESET.read_text())
