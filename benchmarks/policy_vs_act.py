@@ -59,7 +59,7 @@ import numpy as np
 
 from aloha_eval import lerobot_eval_aloha_fast
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
-from aloha_transfer_cube import default_sigint, stop_child, stopped_by_sigterm  # noqa: E402
+from aloha_transfer_cube import default_sigint, exits_when_stopped, stop_child, stopped_by_sigterm  # noqa: E402
 from results_section import REPO, busy_cores, git_commit, machine, shown, write_section  # noqa: E402
 
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS  # noqa: E402
@@ -531,15 +531,12 @@ def main() -> None:
     if "act" in a.methods.split(",") and any(not finished_result(a, f"act_s{s}") for s in seeds):
         act_demos(a.root, a.out)  # up front: a problem with ACT's copy shows before the psg runs' hours
     deadline = time.time() + a.hours * 3600 if a.hours else None
-    try:
-        with stopped_by_sigterm():
-            for seed in seeds:
-                for method in a.methods.split(","):
-                    if fits_in_sitting(a, method, seed, deadline):
-                        one_run(a, method, seed, preset)
-    except KeyboardInterrupt as e:
-        raise SystemExit(f"[policy_vs_act] stopped ({e or 'Ctrl-C'}); the run under way starts over when the same "
-                         "command is rerun, the finished ones are kept") from None
+    with exits_when_stopped("[policy_vs_act] ", "the run under way starts over when the same command is rerun, "
+                                                "the finished ones are kept"):
+        for seed in seeds:
+            for method in a.methods.split(","):
+                if fits_in_sitting(a, method, seed, deadline):
+                    one_run(a, method, seed, preset)
     report(a)
 
 

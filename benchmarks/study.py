@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
-from aloha_transfer_cube import checkpoint_step, run, stopped_by_sigterm, train_stage  # noqa: E402
+from aloha_transfer_cube import checkpoint_step, exits_when_stopped, run, train_stage  # noqa: E402
 from results_section import REPO, RESULTS_MD, git_commit, machine, shown, write_section  # noqa: E402
 
 from lerobot_psg.staging import write_atomic  # noqa: E402
@@ -1042,12 +1042,9 @@ def main(argv: list[str] | None = None) -> None:
     if a.dry_run:
         dry_run(a, chosen)
         return
-    try:
-        with stopped_by_sigterm():
-            run_study(a, chosen, stages)
-    except KeyboardInterrupt as e:
-        raise SystemExit(f"[study] stopped ({e or 'Ctrl-C'}); the stage log keeps the time the running stage had; "
-                         "the same command goes on from here") from None
+    with exits_when_stopped("[study] ", "the stage log keeps the time the running stage had; "
+                                        "the same command goes on from here"):
+        run_study(a, chosen, stages)
     if chosen == stages:
         report(a, stages)
 

@@ -149,6 +149,17 @@ def stopped_by_sigterm():
         signal.signal(signal.SIGTERM, previous)
 
 
+@contextmanager
+def exits_when_stopped(name: str, what_next: str):
+    """A driver's main: stopped by Ctrl-C or SIGTERM (stopped_by_sigterm), it exits with one line that says so and
+    what rerunning the same command does (`what_next`), instead of a traceback from wherever the signal landed."""
+    try:
+        with stopped_by_sigterm():
+            yield
+    except KeyboardInterrupt as e:
+        raise SystemExit(f"{name}stopped ({e or 'Ctrl-C'}); {what_next}") from None
+
+
 def checkpoint_step(output_dir: Path) -> int | None:
     """The step of lerobot-train's last complete checkpoint in `output_dir` (LeRobot names checkpoint folders by step
     and points `checkpoints/last` at the newest one only once it is written), or None."""
@@ -277,9 +288,6 @@ def _flag(flags: list[str], name: str):
 
 
 if __name__ == "__main__":
-    try:
-        with stopped_by_sigterm():
-            main()
-    except KeyboardInterrupt as e:
-        raise SystemExit(f"stopped ({e or 'Ctrl-C'}); the same command goes on from the last finished stage "
-                         "(a pretraining or training run from its last checkpoint)") from None
+    with exits_when_stopped("", "the same command goes on from the last finished stage "
+                                "(a pretraining or training run from its last checkpoint)"):
+        main()
