@@ -22,9 +22,13 @@ import argparse
 import json
 import re
 import statistics
+import sys
 import time
 from datetime import datetime
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
+from aloha_transfer_cube import flag_value, override  # noqa: E402  (a preset's flag lists: one home)
 
 STAGES = ("pretrain", "train", "eval")
 OUTPUT_DIRS = {"pretrain": "world_model", "train": "policy"}  # examples/aloha_transfer_cube.py's --output_dir per stage
@@ -38,11 +42,6 @@ def _value(text: str):
         return json.loads(text)
     except json.JSONDecodeError:
         return text
-
-
-def set_flag(flags: list[str], flag: str, value: str) -> list[str]:
-    """Replace (or add) `flag=value` in a list of CLI flags."""
-    return [f for f in flags if not f.startswith(f"{flag}=")] + [f"{flag}={value}"]
 
 
 def derive_preset(base: dict, sets: list[str]) -> dict:
@@ -61,7 +60,7 @@ def derive_preset(base: dict, sets: list[str]) -> dict:
             else:
                 preset["record"][name] = _value(value)
         elif section in STAGES and name.startswith("--"):
-            preset[section] = set_flag(preset[section], name, value)
+            preset[section] = override(preset[section], name[2:], value)
         else:
             raise SystemExit(f"--set {item!r}: KEY is record.<key>, pretrain|train|eval.--<flag> or device")
     preset["description"] = f"gpu_check: {', '.join(sets) or 'no change'} on top of: {base.get('description', '')}"
@@ -69,13 +68,6 @@ def derive_preset(base: dict, sets: list[str]) -> dict:
 
 
 # --- summary ------------------------------------------------------------------------------------------------------
-def flag(flags: list[str], name: str, default=None):
-    for f in flags:
-        if f.startswith(f"--{name}="):
-            return f.split("=", 1)[1]
-    return default
-
-
 def step_windows(log: Path) -> list[tuple[float, float]]:
     """(updt_s, data_s) of each LeRobot log line, oldest first: each is the mean over the log_freq steps before it."""
     if not log.is_file():
@@ -88,12 +80,12 @@ def train_throughput(run: Path, stage: str, flags: list[str], seconds: float | N
     """Per-step time from LeRobot's log windows (the first, with the warm-up, left out where there are more), and
     steps over the stage's wall time (process start, data loading and checkpoints included)."""
     windows = step_windows(run / f"{stage}.log") + step_windows(run / f"{stage}.resumed.log")
-    batch = int(flag(flags, "batch_size", 8))
+    batch = int(flag_value(flags, "batch_size", 8))
     # The steps that ran: the last checkpoint's step (LeRobot names the folders by step; the preset's --steps is
     # overridden on aloha_transfer_cube.py's command line), else None.
     last = run / OUTPUT_DIRS[stage] / "checkpoints" / "last"
     steps = int(last.resolve().name) if (last / "pretrained_model").is_dir() else None
-    log_freq = int(flag(flags, "log_freq", 200))
+    log_freq = int(flag_value(flags, "log_freq", 200))
     out = dict(batch_size=batch, steps=steps, log_freq=log_freq, frames_per_sample=frames_per_sample,
                log_windows=len(windows), stage_seconds=seconds)
     kept = windows[1:] if len(windows) > 1 else windows
@@ -153,7 +145,7 @@ def summarize(run: Path, preset: dict, mem: Path, extra: dict) -> dict:
         r = json.loads(rec.read_text())
         s["record"] = dict(episodes=r["num_episodes"], attempts=r["attempts"], image_hw=r["image_hw"],
                            seconds=timings.get("record"), workers=preset["record"].get("num_workers", 1))
-    num_frames = int(flag(preset["pretrain"], "policy.num_frames", 1))
+    num_frames = int(flag_value(preset["pretrain"], "policy.num_frames", 1))
     s["pretrain"] = train_throughput(run, "pretrain", preset["pretrain"], timings.get("pretrain"), num_frames)
     s["train"] = train_throughput(run, "train", preset["train"], timings.get("train"), 1)
     info = run / "eval" / "eval_info.json"

@@ -44,6 +44,9 @@ from pathlib import Path
 from pretrain_throughput import measure
 from results_section import REPO, git_commit, write_section
 
+sys.path.insert(0, str(REPO / "examples"))
+from aloha_transfer_cube import flag_value  # noqa: E402  (a preset's flag lists: one home)
+
 BIN = Path(sys.executable).parent
 SCALING_MD = REPO / "docs" / "scaling.md"
 SECTION = "pipeline_throughput"
@@ -65,13 +68,6 @@ def merge_flags(base: list[str], overrides: list[str]) -> list[str]:
     merged = {flag_key(a): a for a in base}
     merged.update({flag_key(a): a for a in overrides})
     return list(merged.values())
-
-
-def flag_value(flags: list[str], key: str, default: str | None = None) -> str | None:
-    for a in flags:
-        if flag_key(a) == key:
-            return a.split("=", 1)[1]
-    return default
 
 
 def pretrain_flags(config: dict, overrides: list[str]) -> list[str]:
@@ -489,7 +485,7 @@ def run(a, p, argv: list[str]) -> dict:
 
     flags = pretrain_flags(config, a.overrides)
     cfg = policy_config(flags)
-    batch = int(flag_value(flags, "--batch_size", "8"))  # 8: lerobot-train's default
+    batch = int(flag_value(flags, "batch_size", "8"))  # 8: lerobot-train's default
     if cfg.num_frames != 4:
         p.error("model-only (pretrain_throughput.measure) trains on 4 frames; run with --policy.num_frames=4")
     frames_per_step = batch * cfg.num_frames

@@ -59,7 +59,9 @@ import numpy as np
 
 from aloha_eval import lerobot_eval_aloha_fast
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
-from aloha_transfer_cube import default_sigint, exits_when_stopped, stop_child, stopped_by_sigterm  # noqa: E402
+from aloha_transfer_cube import (  # noqa: E402
+    default_sigint, exits_when_stopped, flag_value, override, stop_child, stopped_by_sigterm,
+)
 from results_section import REPO, busy_cores, git_commit, machine, shown, write_section  # noqa: E402
 
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS  # noqa: E402
@@ -94,14 +96,11 @@ def run_logged(cmd: list, log: Path, timeout: float | None = None) -> float:
     return time.time() - t0
 
 
-def flag_value(flags: list[str], name: str):
-    return next((f.split("=", 1)[1] for f in flags if f.startswith(f"--{name}=")), None)
-
-
 def with_flags(flags: list[str], **values) -> list[str]:
-    names = {f"--{k.replace('__', '.')}=" for k in values}
-    return [f for f in flags if not any(f.startswith(n) for n in names)] + \
-        [f"--{k.replace('__', '.')}={v}" for k, v in values.items()]
+    """`flags` with each `name=value` replaced or added (a `__` in a name stands for its dot)."""
+    for name, value in values.items():
+        flags = override(flags, name.replace("__", "."), value)
+    return flags
 
 
 def last_complete_checkpoint(output_dir: Path) -> Path:

@@ -85,6 +85,11 @@ def override(flags: list[str], name: str, value) -> list[str]:
     return [f for f in flags if not f.startswith(f"--{name}=")] + [f"--{name}={value}"]
 
 
+def flag_value(flags: list[str], name: str, default: str | None = None) -> str | None:
+    """The value of `--name=...` in a list of CLI flags (a preset's stage), or `default` where it is not there."""
+    return next((f.split("=", 1)[1] for f in flags if f.startswith(f"--{name}=")), default)
+
+
 def run(cmd: list[str], log: Path, timings: dict, stage: str) -> None:
     """Run one stage; its output (progress bars included) goes to the terminal and to `log`."""
     print(f"\n[{stage}] " + " ".join(shlex.quote(str(c)) for c in cmd), flush=True)
@@ -234,7 +239,7 @@ def main() -> None:
         encoder = out / "world_model"
         flags = override(preset["pretrain"], "steps", a.pretrain_steps)
         train_stage([BIN / "lerobot-train", "--policy.type=psg_world_model", *dataset, *flags, *common],
-                    encoder, int(_flag(flags, "steps")), out / "pretrain.log", timings, "pretrain")
+                    encoder, int(flag_value(flags, "steps")), out / "pretrain.log", timings, "pretrain")
 
     train_data, readout_flags = dataset, []
     if "encode" in preset:  # a frozen encoder: encode every frame once, train the head on those outputs
@@ -252,18 +257,18 @@ def main() -> None:
     flags = override(preset["train"], "steps", a.train_steps)
     flags = [*flags, *readout_flags]
     train_stage([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
-                 *flags, *common], policy_dir, int(_flag(flags, "steps")), out / "train.log", timings, "train")
+                 *flags, *common], policy_dir, int(flag_value(flags, "steps")), out / "train.log", timings, "train")
 
     results = {}
     evals = [("eval", eval_flags(preset, data))]
     if a.stock_eval:
-        evals.append(("eval_stock", ["--env.type=aloha", f"--env.task={_flag(preset['eval'], 'env.task')}",
+        evals.append(("eval_stock", ["--env.type=aloha", f"--env.task={flag_value(preset['eval'], 'env.task')}",
                                      "--eval.batch_size=1"]))
     for stage, flags in evals:
         eval_dir = out / stage
         if eval_dir.exists():
             eval_dir.rename(out / f"{stage}.previous.{int(time.time())}")
-        flags = override(flags, "eval.n_episodes", a.eval_episodes or _flag(preset["eval"], "eval.n_episodes"))
+        flags = override(flags, "eval.n_episodes", a.eval_episodes or flag_value(preset["eval"], "eval.n_episodes"))
         run([BIN / "lerobot-eval", f"--policy.path={ckpt}", *flags, f"--policy.device={device}",
              f"--output_dir={eval_dir}"], out / f"{stage}.log", timings, stage)
         overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
@@ -278,13 +283,6 @@ def main() -> None:
     for stage, r in results.items():
         env = "aloha_fast" if stage == "eval" else "stock aloha"
         print(f"Success rate on ALOHA transfer cube ({env}): {r['pc_success']:.1f}% over {r['n_episodes']} episodes")
-
-
-def _flag(flags: list[str], name: str):
-    for f in flags:
-        if f.startswith(f"--{name}="):
-            return f.split("=", 1)[1]
-    return None
 
 
 if __name__ == "__main__":

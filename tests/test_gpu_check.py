@@ -59,7 +59,7 @@ def test_the_summary_reads_throughput_success_and_peak_memory(tmp_path):
     stamp = lambda t: time.strftime("%Y/%m/%d %H:%M:%S", time.localtime(t)) + ".000"  # noqa: E731
     mem.write_text("".join(f"{stamp(now - 5 + i)}, {mib}\n" for i, mib in enumerate([500, 9000, 12000, 700])))
     s = gpu_check.summarize(run, preset, mem, {})
-    num_frames = int(gpu_check.flag(preset["pretrain"], "policy.num_frames", 1))
+    num_frames = int(gpu_check.flag_value(preset["pretrain"], "policy.num_frames", 1))
     assert s["pretrain"]["steps_per_s"] == pytest.approx(2.0)
     assert s["pretrain"]["frames_per_s"] == pytest.approx(8 * num_frames * 2.0)
     assert s["pretrain"]["steps"] == 500 and s["pretrain"]["wall_steps_per_s"] == pytest.approx(5.0)

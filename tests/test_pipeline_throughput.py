@@ -38,7 +38,7 @@ def test_config_flags_kept_but_the_benchmarks_own():
     config = json.loads(pt.DEFAULT_CONFIG.read_text())
     flags = pt.pretrain_flags(config, ["--policy.model_size=tiny", "--batch_size=4"])
     assert "--policy.model_size=tiny" in flags and "--policy.model_size=cpu" not in flags
-    assert pt.flag_value(flags, "--batch_size") == "4"
+    assert pt.flag_value(flags, "batch_size") == "4"
     assert not [f for f in flags if pt.flag_key(f) in pt.OWN_FLAGS]
     replaced = pt.OWN_FLAGS + ("--policy.model_size", "--batch_size")
     kept = [f for f in config["pretrain"] if pt.flag_key(f) not in replaced]
