@@ -451,11 +451,14 @@ def report(a) -> None:
     act_rows = [r for r in rows if r["method"] == "act"]
     removed = [r["act_root"] for r in act_rows if r.get("env_state_removed")]
     # What ACT trained on is known from its runs only: with none finished the report says so, not "no env state".
-    env_state = ("No ACT run has finished yet." if not act_rows else
-                 f"The demos have observation.environment_state (the true cube pose; psg_jepa may learn it as a "
-                 f"training label), which ACT would read as an input: ACT trains on a copy of them without it "
-                 f"(`{removed[0]}`). No method gets it at eval." if removed else
-                 "The demos have no observation.environment_state, which ACT would read as an input.")
+    if not act_rows:
+        env_state = "No ACT run has finished yet."
+    elif removed:
+        env_state = (f"The demos have observation.environment_state (the true cube pose; psg_jepa may learn it as a "
+                     f"training label), which ACT would read as an input: ACT trains on a copy of them without it "
+                     f"(`{removed[0]}`). No method gets it at eval.")
+    else:
+        env_state = "The demos have no observation.environment_state, which ACT would read as an input."
     act_steps = [r["act_steps"] for r in rows if r["method"] == "act"]
     act_note = (f" ACT reached {', '.join(map(str, act_steps))} steps (batch 8) in its budget; psg_jepa's runs take "
                 f"the preset's steps whatever the time." if act_steps else "")

@@ -215,11 +215,11 @@ def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_id
                   epochs, fractions, seeds) -> dict:
     """Per encoder, data fraction and epoch count: success, planning ms per env step and offline MSE per seed."""
     results: dict = {}
-    bar = tqdm(total=len(encoders) * len(fractions) * len(seeds) * max(epochs), desc="training planners",
-               unit="epoch")
+    runs = len(encoders) * len(fractions) * len(seeds)  # planners trained, each up to max(epochs)
+    bar = tqdm(total=runs * max(epochs), desc="training planners", unit="epoch")
     # The closed loop takes longer than the training here: without its own bar the training's seemed to hang.
-    goals = tqdm(total=len(encoders) * len(fractions) * len(seeds) * len(epochs) * len(episodes),
-                 desc="GC-IDM goal episodes", unit="episode", disable=not episodes)
+    goals = tqdm(total=runs * len(epochs) * len(episodes), desc="GC-IDM goal episodes", unit="episode",
+                 disable=not episodes)
     for enc in encoders:
         data = PlannerData(latents[enc.label], actions, episode, cfg.chunk)
         per_enc = results.setdefault(enc.label, {})
