@@ -956,6 +956,12 @@ def report(a, stages: list[Stage]) -> Path:
     for entry in log:
         if entry["status"] in ("ran", "resumed", "interrupted"):  # interrupted: the time a stopped run had
             seconds[entry["stage"]] = seconds.get(entry["stage"], 0.0) + entry.get("seconds", 0.0)
+
+    def stage_time(s) -> str:  # a stopped stage's time so far must not read as a finished stage's
+        if s.id not in seconds:
+            return ""
+        return f" ({seconds[s.id] / 60:.1f} min{'' if s in finished else ' so far, not finished'})"
+
     commits = sorted({i["commit"] for i in invocations})
     machines = {json.dumps({k: v for k, v in i["machine"].items() if k != "load_average_1min"}, sort_keys=True)
                 for i in invocations}
@@ -999,8 +1005,7 @@ def report(a, stages: list[Stage]) -> Path:
              f"python benchmarks/study.py --preset {a.preset} --out {a.out} --report", "```", "",
              f"<details><summary>The {len(stages)} stage commands (exact, in order; "
              f"each one's log is under `{a.out / 'logs'}`)</summary>", "", "```bash",
-             *[f"# {s.id}" + (f" ({seconds[s.id] / 60:.1f} min)" if s.id in seconds else "") + f"\n{s.shell()}"
-               for s in stages], "```", "", "</details>"]
+             *[f"# {s.id}{stage_time(s)}\n{s.shell()}" for s in stages], "```", "", "</details>"]
     write_section(f"study_{a.preset}", f"Reproduction study (issue 10), {a.preset} preset", "\n".join(body),
                   results_md)
     print(f"[study] wrote the study_{a.preset} section of {results_md} and its plots under {img_dir}")
