@@ -96,7 +96,7 @@ PRESETS: dict[str, dict] = {
         # probe stage encodes 120 episodes instead of 300.
         "probe_fit_episodes": 60,
         "probe": ["--mlp_steps=2000"],
-        "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30"],
+        "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--state_targets=auto"],
         "plan_dataset": "ogbench_cube",
         "plan": ["--env=ogbench_cube", "--epochs=5,25", "--data_fractions=0.25,1.0", "--num_eval_episodes=20",
                  "--max_steps=200"],
@@ -135,7 +135,7 @@ PRESETS: dict[str, dict] = {
         "floors": ["random:lewm", "pixels:16"],
         "probe_fit_episodes": None,
         "probe": ["--mlp_steps=2000", "--device=cuda"],
-        "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--device=cuda"],
+        "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--state_targets=auto", "--device=cuda"],
         "plan_dataset": "ogbench_cube",
         "plan": ["--env=ogbench_cube", "--epochs=5,10,25,100", "--data_fractions=0.05,0.25,0.5,1.0",
                  "--num_eval_episodes=50", "--max_steps=200", "--device=cuda"],
@@ -167,7 +167,7 @@ PRESETS: dict[str, dict] = {
         "floors": ["random:tiny", "pixels:8"],
         "probe_fit_episodes": None,
         "probe": ["--mlp_steps=20"],
-        "rollout": ["--num_segments=8", "--horizons=1,2"],
+        "rollout": ["--num_segments=8", "--horizons=1,2", "--state_targets=auto"],
         "plan_dataset": "ogbench_cube",
         "plan": ["--env=ogbench_cube", "--epochs=1", "--data_fractions=1.0", "--num_eval_episodes=2",
                  "--max_steps=10", "--planner.hidden=16"],
@@ -768,7 +768,44 @@ def rollout_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
             f"different latent scales compare; horizons in model steps; mean ± std over {len(runs)} seed(s), "
             f"{runs[0]['results'][next(iter(runs[0]['results']))]['num_segments']} segments of the held-out "
             "episodes):", "", md_table(["Encoder", *[f"h={h}" for h in horizons]], rows), "",
-            f"![rollout, {env}]({rel(plot)})"]
+            f"![rollout, {env}]({rel(plot)})", *readout_section(p, env, runs, horizons, img_dir, rel, verdicts)]
+
+
+def readout_section(p, env, runs, horizons, img_dir, rel, verdicts) -> list[str]:
+    """The rollout in the state's units: a linear probe, fit on encoded latents of half the held-out episodes,
+    reads the state from the predicted latents of the other half (lerobot-psg-rollout's state readout)."""
+    runs = [r for r in runs if all("state_readout" in res for res in r["results"].values())]
+    if not runs:
+        return []
+    cells, curves = {}, {}  # (label, h, "predicted" | "encoded") -> r over seeds; label -> predicted curves
+    for r in runs:
+        for label, res in r["results"].items():
+            mean_r = res["state_readout"]["mean_r"]
+            for h in horizons:
+                for kind in ("predicted", "encoded"):
+                    cells.setdefault((label, h, kind), []).append(mean_r[kind][int(h) - 1])
+            curves.setdefault(label, []).append(np.asarray(mean_r["predicted"]))
+    labels = [label for label in p["encoders"] if label in curves]
+    rows = [[label, *[f"{fmt(mean_std(cells[(label, h, 'predicted')]), 3)} / "
+                      f"{mean_std(cells[(label, h, 'encoded')])[0]:.3f}" for h in horizons]] for label in labels]
+    for h in horizons:
+        compare(f"state r read from the rollout, h={h}", mean_std(cells.get(("psg", h, "predicted"), [])),
+                mean_std(cells.get(("lewm", h, "predicted"), [])), True, verdicts)
+    first = next(iter(runs[0]["results"].values()))["state_readout"]
+    plot = img_dir / f"study_{p['name']}_rollout_state_{env}.png"
+    from lerobot_psg.evaluation.report import line_plot
+
+    series = {label: (list(range(1, len(c[0]) + 1)), np.mean(c, 0).tolist(),
+                      np.std(c, 0, ddof=1).tolist() if len(c) > 1 else None) for label, c in curves.items()}
+    line_plot(series, "horizon (model steps)", "state r from the predicted latent", plot,
+              f"State read from the rollout, {DATASET_NAMES.get(env, env)}")
+    return ["", f"**The state read from the rollout** (the same segments in the state's units, which every encoder "
+            f"shares: Pearson r, mean over the targets {', '.join(first['targets'])}, of a linear probe fit on the "
+            f"encoded latents of {len(first['fit_episodes'])} held-out episodes and read from the predicted latents "
+            f"of the other {len(first['scored_episodes'])}, mean ± std over {len(runs)} seed(s) / the same probe on "
+            "the encoder's own latents of those frames, what a perfect predictor would give):", "",
+            md_table(["Encoder", *[f"h={h}" for h in horizons]], rows), "",
+            f"![state read from the rollout, {env}]({rel(plot)})"]
 
 
 def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
@@ -880,6 +917,8 @@ def ablation_section(p, stages, rel) -> list[str]:
         return ["Ablations: not measured yet."]
     labels = ["psg", "lewm", *p["ablations"]]
     horizons = list(next(iter(rollout["results"].values()))["mse"]) if rollout else []
+    # The state read from the rollout at its farthest horizon, where the ablations' predictors differ most.
+    readout_h = horizons[-1] if rollout and any("state_readout" in r for r in rollout["results"].values()) else None
     rows = []
     for label in labels:
         row = [label]
@@ -890,21 +929,25 @@ def ablation_section(p, stages, rel) -> list[str]:
         if rollout and label in rollout["results"]:
             res = rollout["results"][label]
             row += [f"{res['mse'][h] / res['latent_variance']:.3f}" for h in horizons]
+            if readout_h:
+                row.append(f"{res['state_readout']['mean_r']['predicted'][int(readout_h) - 1]:.2f}"
+                           if "state_readout" in res else "-")
         elif rollout:
-            row += ["-"] * len(horizons)
+            row += ["-"] * (len(horizons) + bool(readout_h))
         if gcidm:
             cell = gcidm.get(label, {}).get(full, {}).get(most, {})
             row.append(f"{100 * np.mean(cell['success']):.1f}" if cell.get("success") else "-")
         rows.append(row)
     header = ["Variant", *(["mean single-target r, linear", "mean single-target r, MLP"] if probe else []),
-              *[f"rollout h={h}" for h in horizons],
+              *[f"rollout h={h}" for h in horizons], *([f"state r from the rollout, h={readout_h}"] if readout_h else []),
               *([f"GC-IDM success (%), {most} epochs, {100 * float(full):g}% data"] if gcidm else [])]
     descriptions = []
     for v in p["ablations"]:
         d = read_json(REPO / "configs" / "variants" / f"{v}.json") or {}
         descriptions.append(f"`{v}`: {d.get('description', '')}")
     return [f"**Ablations (Table 5)**, {DATASET_NAMES.get(env, env)}, seed {p['seeds'][0]} (psg and lewm of the "
-            "same seed for reference; rollout error as above, MSE / latent variance):", "", md_table(header, rows), "",
+            "same seed for reference; rollout error as above, MSE / latent variance; the state read from the rollout "
+            "as above):", "", md_table(header, rows), "",
             *[f"- {d}" for d in descriptions]]
 
 

@@ -118,7 +118,13 @@ def test_rollout_cli(workdir):
     for label in ("psg", "lewm"):
         r = payload["results"][label]
         assert set(r["mse"]) == {"1", "3", "5"} and len(r["mse_per_horizon"]) == 5 and r["num_segments"] == 16
+        # The state read back from the predicted latents, on test episodes the probe was not fit on.
+        readout = r["state_readout"]
+        assert len(readout["mean_r"]["predicted"]) == 5 and readout["targets"]
+        assert not set(readout["fit_episodes"]) & set(readout["scored_episodes"])
+        assert set(readout["fit_episodes"]) | set(readout["scored_episodes"]) <= set(payload["split"]["test_episodes"])
     assert "h=5" in proc.stdout and (out / "rollout.png").is_file()
+    assert "The state read from the rollout" in (out / "rollout.md").read_text()
 
 
 @pytest.mark.slow

@@ -3,10 +3,12 @@
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 import torch
 
 from lerobot_psg.evaluation.action_chunks import action_chunks, normalize, unnormalize
-from lerobot_psg.evaluation.rollout import prepare_segments, rollout_mse, segment_starts
+from lerobot_psg.evaluation.rollout import (predicted_latents, prepare_segments, rollout_mse, segment_starts,
+                                            state_readout)
 from lerobot_psg.world_model import SIZE_PRESETS, WorldModel, WorldModelConfig
 
 FRAMESKIP, CONTEXT, DIM, ACT = 2, 3, 4, 3
@@ -112,3 +114,27 @@ def test_rollout_of_a_real_world_model_has_one_error_per_horizon():
     actions = torch.randn(4, CONTEXT + 4, cfg.action_chunk_dim)
     mse = rollout_mse(model, latents, actions, CONTEXT)
     assert mse.shape == (5,) and torch.isfinite(mse).all()
+
+
+def test_state_readout_reads_the_state_back_from_a_rollout_in_state_units():
+    """An exact predictor gives the encoder's own readout at every horizon; one that forgets the actions (it repeats
+    the last observed latent) reads the state worse, and worse further out."""
+    x, a, episode = simulate(episodes=10, length=40)
+    m, n = linear_env()
+    horizon = 4
+    starts, frames, chunks = prepare_segments(episode, a.numpy(), CONTEXT, horizon, FRAMESKIP, 120, seed=0)
+    latents = x[frames]
+    truth = (x.numpy() @ np.array([[1.0, 0.0], [0.5, -1.0], [0.0, 2.0], [1.0, 1.0]]))[frames]  # a linear "state"
+    seg_episode = episode[starts]
+    fit = np.unique(seg_episode)[::2]
+    exact = predicted_latents(ExactPredictor(m, n), latents, torch.as_tensor(chunks), CONTEXT).numpy()
+    res = state_readout(latents.numpy(), exact, truth, frames, seg_episode, fit)
+    assert len(res["predicted"]) == horizon and res["scored_segments"] == int((~np.isin(seg_episode, fit)).sum())
+    np.testing.assert_allclose(res["predicted"], res["encoded"], atol=1e-9)
+    assert min(res["encoded"]) > 0.999
+    stale = latents[:, CONTEXT - 1:CONTEXT].expand(-1, horizon, -1).numpy()
+    forgot = state_readout(latents.numpy(), stale, truth, frames, seg_episode, fit)
+    assert max(np.array(res["predicted"]) - np.array(forgot["predicted"])) > 0.05
+    assert forgot["predicted"][-1] < forgot["predicted"][0]
+    with pytest.raises(ValueError, match="both in and out"):
+        state_readout(latents.numpy(), exact, truth, frames, seg_episode, np.unique(seg_episode))

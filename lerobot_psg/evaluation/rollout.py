@@ -2,6 +2,11 @@
 
 From C observed context latents, the predictor is unrolled on the logged action chunks without teacher forcing;
 the error at horizon h is the MSE between the h-th predicted latent and the encoder's latent of that frame.
+
+That error is in each encoder's own latent space, so two encoders compare only after a normalization (the study
+divides by the latent variance), and an encoder whose latent holds more fast-changing state has more to predict.
+`state_readout` measures the rollout in the state's units instead: a linear probe fit on encoded latents reads
+the physical state from the *predicted* latents, beside the same probe on the encoder's latents of those frames.
 """
 
 from __future__ import annotations
@@ -10,6 +15,8 @@ import numpy as np
 import torch
 
 from lerobot_psg.evaluation.action_chunks import action_chunks
+from lerobot_psg.evaluation.metrics import pearson_r
+from lerobot_psg.evaluation.probes import RidgeProbe
 from lerobot_psg.world_model.window import frame_offsets, window_span
 
 
@@ -32,15 +39,48 @@ def segment_frames(starts: np.ndarray, num_frames: int, frameskip: int) -> np.nd
 
 
 @torch.no_grad()
-def rollout_mse(model, latents: torch.Tensor, actions: torch.Tensor, context: int) -> torch.Tensor:
-    """latents (B, C+H, D) encoded frames, actions (B, C+H-1, chunk) -> (H,) latent MSE at horizons 1..H.
-
-    `model` needs `rollout(latents (B, C, D), actions) -> (B, H, D)` (WorldModel.rollout)."""
+def predicted_latents(model, latents: torch.Tensor, actions: torch.Tensor, context: int) -> torch.Tensor:
+    """latents (B, C+H, D) encoded frames, actions (B, C+H-1, chunk) -> (B, H, D), the predictor unrolled from the
+    first C latents. `model` needs `rollout(latents (B, C, D), actions) -> (B, H, D)` (WorldModel.rollout)."""
     pred = model.rollout(latents[:, :context], actions)
-    target = latents[:, context:]
-    if pred.shape != target.shape:
-        raise ValueError(f"rollout returned {tuple(pred.shape)}, expected {tuple(target.shape)}")
-    return ((pred - target) ** 2).mean(dim=(0, 2))
+    expected = latents[:, context:].shape
+    if pred.shape != expected:
+        raise ValueError(f"rollout returned {tuple(pred.shape)}, expected {tuple(expected)}")
+    return pred
+
+
+def rollout_mse(model, latents: torch.Tensor, actions: torch.Tensor, context: int) -> torch.Tensor:
+    """(H,) latent MSE at horizons 1..H (arguments as `predicted_latents`)."""
+    return ((predicted_latents(model, latents, actions, context) - latents[:, context:]) ** 2).mean(dim=(0, 2))
+
+
+def state_readout(encoded: np.ndarray, predicted: np.ndarray, truth: np.ndarray, frames: np.ndarray,
+                  episode: np.ndarray, fit_episodes, seed: int = 0) -> dict:
+    """Pearson r of the state read from the rollout, per horizon: comparable across encoders, unlike latent MSE.
+
+    encoded (B, C+H, D): the encoder's latents of each segment's frames; predicted (B, H, D): the rollout's;
+    truth (B, C+H, k): the target at those frames; frames (B, C+H): their positions (a frame shared by overlapping
+    segments fits once); episode (B,): each segment's episode. A ridge probe (episode-level cross-validated, as
+    the probes') is fit on the encoded latents of the segments of `fit_episodes`, and scored on the other segments:
+    read from the predicted latent at h ("predicted") and from the encoder's latent of the same frame ("encoded",
+    the most a perfect predictor could give)."""
+    fit = np.isin(episode, np.asarray(fit_episodes))
+    if fit.all() or not fit.any():
+        raise ValueError("state_readout needs segments both in and out of fit_episodes "
+                         f"({int(fit.sum())} of {len(fit)} are in): roll out on more episodes")
+    context = encoded.shape[1] - predicted.shape[1]
+    positions, first = np.unique(frames[fit].ravel(), return_index=True)
+    frame_episode = np.repeat(episode[fit], frames.shape[1])[first]
+    probe = RidgeProbe(seed=seed).fit(encoded[fit].reshape(-1, encoded.shape[-1])[first],
+                                      truth[fit].reshape(-1, truth.shape[-1])[first], frame_episode)
+    test = ~fit
+    r_pred, r_enc = [], []
+    for h in range(predicted.shape[1]):
+        target = truth[test, context + h]
+        r_pred.append(pearson_r(probe.predict(predicted[test, h]), target))
+        r_enc.append(pearson_r(probe.predict(encoded[test, context + h]), target))
+    return {"predicted": r_pred, "encoded": r_enc, "fit_frames": int(len(positions)),
+            "scored_segments": int(test.sum()), "alpha": probe.alpha_}
 
 
 def prepare_segments(episode: np.ndarray, actions_norm: np.ndarray, context: int, horizon: int, frameskip: int,

@@ -2,6 +2,10 @@
 
     lerobot-psg-rollout --encoders=psg=<ckpt>,lewm=<ckpt> --dataset.repo_id=<repo> --dataset.root=<folder> \
         --num_segments=512 --horizons=5,10,15,20,25,30 --output_dir=outputs/rollout
+
+Beside the latent error (in each encoder's own units) it reports the state read back from the predicted latents
+(`--state_targets`, default: the probe's named targets of a recorded env), which compares encoders in the state's
+units: half of the held-out episodes fit a linear probe on encoded latents, the other half are scored.
 """
 
 from __future__ import annotations
@@ -20,7 +24,9 @@ from lerobot_psg.evaluation.common_cli import parse_ints, run_main, setup, split
 from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
 from lerobot_psg.evaluation.encoders import build_encoders, embed_all
 from lerobot_psg.evaluation.report import line_plot, markdown_table, write_json
-from lerobot_psg.evaluation.rollout import prepare_segments, rollout_mse
+from lerobot_psg.evaluation.rollout import predicted_latents, prepare_segments, state_readout
+from lerobot_psg.evaluation.split import split_episodes
+from lerobot_psg.evaluation.targets import Target, resolve_targets
 
 logger = logging.getLogger(__name__)
 
@@ -36,12 +42,15 @@ class RolloutConfig:
     # Segments come from held-out episodes: those no compared encoder was pretrained on, else a seeded split.
     test_fraction: float = 0.2
     allow_trained_episodes: bool = False  # roll out on pretraining episodes anyway (written into the report)
+    # Targets read back from the predicted latents by a linear probe: "auto" (the probe's single-latent targets of
+    # a recorded env, or every numeric observation key), "none", or a probe spec ("JointPos=observation.state[0:7]").
+    state_targets: str = "auto"
     seed: int = 0
     batch_size: int = 64
     device: str = "cpu"
 
 
-def evaluate_checkpoint(encoder, table, cfg: RolloutConfig, max_horizon: int) -> dict:
+def evaluate_checkpoint(encoder, table, cfg: RolloutConfig, max_horizon: int, targets: list[Target]) -> dict:
     model = encoder.world_model
     wm = model.cfg
     context = cfg.context or wm.context_frames
@@ -58,13 +67,46 @@ def evaluate_checkpoint(encoder, table, cfg: RolloutConfig, max_horizon: int) ->
     lookup = {int(p): k for k, p in enumerate(needed)}
     latents = torch.as_tensor(z[np.vectorize(lookup.get)(frames)], dtype=torch.float32, device=cfg.device)
     chunk_t = torch.as_tensor(chunks, dtype=torch.float32, device=cfg.device)
-    total = torch.zeros(max_horizon, dtype=torch.float64)
-    for b in tqdm(range(0, len(starts), cfg.batch_size), desc=f"rollout {encoder.label}", unit="batch"):
-        sl = slice(b, b + cfg.batch_size)
-        total += rollout_mse(model, latents[sl], chunk_t[sl], context).double().cpu() * len(starts[sl])
-    mse = (total / len(starts)).tolist()
-    return {"frameskip": wm.frameskip, "context": context, "num_segments": int(len(starts)),
-            "mse_per_horizon": mse, "latent_variance": float(latents.var(dim=(0, 1)).mean())}
+    pred = torch.cat([predicted_latents(model, latents[b:b + cfg.batch_size], chunk_t[b:b + cfg.batch_size], context)
+                      for b in tqdm(range(0, len(starts), cfg.batch_size), desc=f"rollout {encoder.label}",
+                                    unit="batch")])
+    mse = ((pred.double() - latents[:, context:].double()) ** 2).mean(dim=(0, 2)).tolist()
+    result = {"frameskip": wm.frameskip, "context": context, "num_segments": int(len(starts)),
+              "mse_per_horizon": mse, "latent_variance": float(latents.var(dim=(0, 1)).mean())}
+    if targets:
+        readout_result = readout(latents.cpu().numpy(), pred.cpu().numpy(), frames, table, targets, cfg)
+        if readout_result is not None:
+            result["state_readout"] = readout_result
+    return result
+
+
+def readout(encoded: np.ndarray, pred: np.ndarray, frames: np.ndarray, table, targets: list[Target],
+            cfg: RolloutConfig) -> dict | None:
+    """Each target read back from the predicted latents (rollout.state_readout), and their mean per horizon;
+    None (with a warning) when the default targets cannot be read because the segments lie in one episode."""
+    episode = table.episode[frames[:, 0]]
+    if len(np.unique(episode)) < 2:
+        if cfg.state_targets.strip().lower() == "auto":
+            logger.warning("the segments lie in one episode: the state readout (half the episodes fit its probe, "
+                           "the other half score it) is skipped")
+            return None
+        raise ValueError("--state_targets needs segments from at least 2 test episodes (one fits the probe, one "
+                         "scores it): hold more episodes out, or pass --state_targets=none")
+    fit_episodes, scored_episodes = split_episodes(episode, 0.5, cfg.seed)
+    per_target = {t.name: state_readout(encoded, pred, t.values(table)[frames], frames, episode, fit_episodes,
+                                        cfg.seed) for t in targets}
+    mean = {kind: np.nanmean([r[kind] for r in per_target.values()], axis=0).tolist()
+            for kind in ("predicted", "encoded")}
+    return {"targets": [t.name for t in targets], "fit_episodes": fit_episodes.tolist(),
+            "scored_episodes": scored_episodes.tolist(), "mean_r": mean, "per_target": per_target}
+
+
+def readout_targets(table, cfg: RolloutConfig) -> list[Target]:
+    spec = cfg.state_targets.strip()
+    if spec.lower() == "none":
+        return []
+    single, _, _ = resolve_targets(table, cfg.dataset.repo_id, "auto", None if spec.lower() == "auto" else spec, "")
+    return single
 
 
 def rollout(cfg: RolloutConfig) -> dict:
@@ -79,9 +121,10 @@ def rollout(cfg: RolloutConfig) -> dict:
                            cfg.allow_trained_episodes)
     table = load_frame_table(replace(cfg.dataset, camera_key=table.camera_key, episodes=split.test.tolist()))
     logger.info("rolling out on %d held-out episodes of %s (%s)", len(split.test), table.camera_key, split.leak_check)
+    targets = readout_targets(table, cfg)
     results = {}
     for enc in encoders:
-        results[enc.label] = evaluate_checkpoint(enc, table, cfg, max(horizons))
+        results[enc.label] = evaluate_checkpoint(enc, table, cfg, max(horizons), targets)
         results[enc.label]["mse"] = {str(h): results[enc.label]["mse_per_horizon"][h - 1] for h in horizons}
     out = Path(cfg.output_dir)
     write_json(out / "rollout.json", {"config": {**vars(cfg), "dataset": vars(cfg.dataset)},
@@ -94,6 +137,17 @@ def rollout(cfg: RolloutConfig) -> dict:
           f"{[r['context'] for r in results.values()]} frames, horizons in model steps (frameskip {steps}), "
           f"seed {cfg.seed}; camera `{table.camera_key}`, {len(split.test)} test episodes.\n\nHeld-out check: "
           f"{split.leak_check}.\n\n{table_md}\n")
+    read = {lab: r["state_readout"] for lab, r in results.items() if "state_readout" in r}
+    if read:
+        first = next(iter(read.values()))
+        rows = [[lab, *[f"{r['mean_r']['predicted'][h - 1]:.3f} / {r['mean_r']['encoded'][h - 1]:.3f}"
+                        for h in horizons]] for lab, r in read.items()]
+        readout_md = markdown_table(["Encoder", *[f"h={h}" for h in horizons]], rows)
+        md += (f"\n## The state read from the rollout\n\nPearson r of a linear probe (fit on the encoded latents of "
+               f"{len(first['fit_episodes'])} of the test episodes, scored on the other "
+               f"{len(first['scored_episodes'])}), read from the predicted latent / from the encoder's latent of the "
+               f"same frame; mean over the targets {first['targets']}.\n\n{readout_md}\n")
+        table_md += f"\n\nstate r read from the predicted / the encoded latent:\n\n{readout_md}"
     (out / "rollout.md").write_text(md)
     series = {lab: (list(range(1, max(horizons) + 1)), r["mse_per_horizon"], None) for lab, r in results.items()}
     line_plot(series, "horizon (model steps)", "latent MSE", out / "rollout.png", "Open-loop rollout error")
