@@ -49,9 +49,14 @@ def predicted_latents(model, latents: torch.Tensor, actions: torch.Tensor, conte
     return pred
 
 
+def horizon_mse(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B, H, D) predicted and encoded latents -> (H,) MSE over segments and latent dimensions, in float64."""
+    return ((predicted.double() - target.double()) ** 2).mean(dim=(0, 2))
+
+
 def rollout_mse(model, latents: torch.Tensor, actions: torch.Tensor, context: int) -> torch.Tensor:
     """(H,) latent MSE at horizons 1..H (arguments as `predicted_latents`)."""
-    return ((predicted_latents(model, latents, actions, context) - latents[:, context:]) ** 2).mean(dim=(0, 2))
+    return horizon_mse(predicted_latents(model, latents, actions, context), latents[:, context:])
 
 
 def state_readout(encoded: np.ndarray, predicted: np.ndarray, truth: np.ndarray, frames: np.ndarray,

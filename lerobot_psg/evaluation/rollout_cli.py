@@ -24,7 +24,7 @@ from lerobot_psg.evaluation.common_cli import parse_ints, run_main, setup, split
 from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
 from lerobot_psg.evaluation.encoders import build_encoders, embed_all
 from lerobot_psg.evaluation.report import line_plot, markdown_table, write_json
-from lerobot_psg.evaluation.rollout import predicted_latents, prepare_segments, state_readout
+from lerobot_psg.evaluation.rollout import horizon_mse, predicted_latents, prepare_segments, state_readout
 from lerobot_psg.evaluation.split import split_episodes
 from lerobot_psg.evaluation.targets import Target, resolve_targets
 
@@ -70,7 +70,7 @@ def evaluate_checkpoint(encoder, table, cfg: RolloutConfig, max_horizon: int, ta
     pred = torch.cat([predicted_latents(model, latents[b:b + cfg.batch_size], chunk_t[b:b + cfg.batch_size], context)
                       for b in tqdm(range(0, len(starts), cfg.batch_size), desc=f"rollout {encoder.label}",
                                     unit="batch")])
-    mse = ((pred.double() - latents[:, context:].double()) ** 2).mean(dim=(0, 2)).tolist()
+    mse = horizon_mse(pred, latents[:, context:]).tolist()
     result = {"frameskip": wm.frameskip, "context": context, "num_segments": int(len(starts)),
               "mse_per_horizon": mse, "latent_variance": float(latents.var(dim=(0, 1)).mean())}
     if targets:
