@@ -737,6 +737,12 @@ def probe_plot(cells, targets, labels, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def seed_curves(curves: dict) -> dict:
+    """label -> per-seed curves over horizons 1..H  ->  line_plot's series: the mean and (with 2+ seeds) the std."""
+    return {label: (list(range(1, len(c[0]) + 1)), np.mean(c, 0).tolist(),
+                    np.std(c, 0, ddof=1).tolist() if len(c) > 1 else None) for label, c in curves.items()}
+
+
 def rollout_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
     runs = [s.result() for s in stages if s.kind == "rollout" and s.dataset == env
             and not s.id.endswith("/ablations")]
@@ -759,8 +765,7 @@ def rollout_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
     plot = img_dir / f"study_{p['name']}_rollout_{env}.png"
     from lerobot_psg.evaluation.report import line_plot
 
-    series = {label: (list(range(1, len(c[0]) + 1)), np.mean(c, 0).tolist(),
-                      np.std(c, 0, ddof=1).tolist() if len(c) > 1 else None) for label, c in curves.items()}
+    series = seed_curves(curves)
     plot.parent.mkdir(parents=True, exist_ok=True)
     line_plot(series, "horizon (model steps)", "latent MSE / latent variance", plot,
               f"Open-loop rollout, {DATASET_NAMES.get(env, env)}")
@@ -795,8 +800,7 @@ def readout_section(p, env, runs, horizons, img_dir, rel, verdicts) -> list[str]
     plot = img_dir / f"study_{p['name']}_rollout_state_{env}.png"
     from lerobot_psg.evaluation.report import line_plot
 
-    series = {label: (list(range(1, len(c[0]) + 1)), np.mean(c, 0).tolist(),
-                      np.std(c, 0, ddof=1).tolist() if len(c) > 1 else None) for label, c in curves.items()}
+    series = seed_curves(curves)
     line_plot(series, "horizon (model steps)", "state r from the predicted latent", plot,
               f"State read from the rollout, {DATASET_NAMES.get(env, env)}")
     return ["", f"**The state read from the rollout** (the same segments in the state's units, which every encoder "
