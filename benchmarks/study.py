@@ -926,9 +926,9 @@ def ablation_section(p, stages, rel) -> list[str]:
     rows = []
     for label in labels:
         row = [label]
-        if probe:
-            for probe_kind in ("linear", "mlp"):
-                vals = [per[label][probe_kind]["r"] for per in probe["results"]["single"].values() if label in per]
+        if probe:  # Table 5's two probe columns, state (single latents) and transition (pairs), and the MLP's
+            for kind, probe_kind in (("single", "linear"), ("single", "mlp"), ("pair", "linear")):
+                vals = [per[label][probe_kind]["r"] for per in probe["results"][kind].values() if label in per]
                 row.append(f"{np.mean(vals):.2f}" if vals else "-")
         if rollout and label in rollout["results"]:
             res = rollout["results"][label]
@@ -942,7 +942,8 @@ def ablation_section(p, stages, rel) -> list[str]:
             cell = gcidm.get(label, {}).get(full, {}).get(most, {})
             row.append(f"{100 * np.mean(cell['success']):.1f}" if cell.get("success") else "-")
         rows.append(row)
-    header = ["Variant", *(["mean single-target r, linear", "mean single-target r, MLP"] if probe else []),
+    header = ["Variant", *(["state: mean single-target r, linear", "state: mean single-target r, MLP",
+                            "transition: mean pair-target r, linear"] if probe else []),
               *[f"rollout h={h}" for h in horizons], *([f"state r from the rollout, h={readout_h}"] if readout_h else []),
               *([f"GC-IDM success (%), {most} epochs, {100 * float(full):g}% data"] if gcidm else [])]
     descriptions = []

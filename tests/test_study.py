@@ -165,6 +165,13 @@ def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
     assert [e["stage"] for e in first] == every and {e["status"] for e in first} == {"ran"}
     report = (out / "results.md").read_text()
     assert "<!-- study_smoke:begin -->" in report and "Where psg wins, ties or loses" in report
+    # The ablation table has Table 5's state and transition probe columns, a number in each for every variant.
+    table = report.split("**Ablations (Table 5)**")[1].split("\n\n")[1].splitlines()
+    cols = [c.strip() for c in table[0].split("|")[1:-1]]
+    transition = cols.index("transition: mean pair-target r, linear")
+    assert [row.split("|")[1].strip() for row in table[2:]] == ["psg", "lewm", *study.PRESETS["smoke"]["ablations"]]
+    for row in table[2:]:
+        assert -1 <= float(row.split("|")[1:-1][transition]) <= 1, row
     shares = json.loads((out / "pretrain" / "ogbench_cube" / "psg_s0" / "loss_terms.json").read_text())
     assert 0 < shares["share"]["dynamic"]["final"] < 1
     driver("--smoke", "--out", out)
