@@ -8,6 +8,7 @@ import re
 import shutil
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import pytest
@@ -344,3 +345,27 @@ def test_a_record_keeps_an_evaluation_done_without_its_outputs_and_what_only_it_
     # Another preset's command (here another probe seed) is not this stage's record.
     probe.record_path.write_text(json.dumps({**record, "cmd": [*record["cmd"][:-1], "--seed=9"]}))
     assert not probe.done() and not probe.finished()
+
+
+def test_the_ablation_table_has_table_5s_state_and_transition_columns():
+    """Table 5 of the paper reads each variant's state (single latents) and transition (pairs of latents) probes."""
+    p = study.PRESETS["cpu"]
+    labels = ["psg", "lewm", *p["ablations"]]
+    state = {label: 0.5 + 0.05 * i for i, label in enumerate(labels)}
+
+    def probe_cell(linear, mlp):
+        return {"linear": {"r": linear}, "mlp": {"r": mlp}}
+
+    results = {"single": {t: {l: probe_cell(state[l] + d, state[l] + d + 0.2) for l in labels}
+                          for t, d in (("joint_pos", 0.01), ("gripper", -0.01))},
+               "pair": {"joint_vel": {l: probe_cell(state[l] - 0.3, 0.0) for l in labels}}}
+    probe = types.SimpleNamespace(id=f"probe/{p['ablation_dataset']}/ablations", result=lambda: {"results": results})
+    lines = study.ablation_section(p, [probe], None)
+    table = [line for line in "\n".join(lines).splitlines() if line.startswith("|")]
+    cols = [c.strip() for c in table[0].split("|")[1:-1]]
+    assert cols == ["Variant", "state: mean single-target r, linear", "state: mean single-target r, MLP",
+                    "transition: mean pair-target r, linear"]
+    rows = {row.split("|")[1].strip(): [float(c) for c in row.split("|")[2:-1]] for row in table[2:]}
+    assert list(rows) == labels
+    for label in labels:
+        assert rows[label] == pytest.approx([state[label], state[label] + 0.2, state[label] - 0.3], abs=0.006)
