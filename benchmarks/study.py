@@ -218,9 +218,11 @@ class Stage:
         rec = self.record()
         if rec is None or rec.get("cmd") != self.portable(self.cmd):
             return False  # not run, or run by another preset: stale, not done
-        # A checkpoint trained further after this evaluation (a preset with more steps) makes it stale too; one that
-        # is gone (a new machine) or was trained again to the same step by the same recipe does not.
-        steps = [checkpoint_step(c) for c in self.checkpoints]
+        # A checkpoint trained to another step after this evaluation (a preset with more steps) makes it stale too;
+        # one that is gone (a new machine), was trained again to the same step by the same recipe, or is being
+        # trained again (its run not yet at the steps it was started for) does not. Counting a run under way as
+        # stale made a sitting on a new machine pretrain what only recorded evaluations read (34 min, 2026-12-19).
+        steps = [finished_run_step(c) for c in self.checkpoints]
         return all(now is None or now == then for now, then in zip(steps, rec["checkpoint_steps"]))
 
     def finished(self) -> bool:
@@ -253,6 +255,16 @@ class Stage:
 
     def shell(self) -> str:
         return " ".join(shlex.quote(str(c)) for c in self.cmd)
+
+
+def finished_run_step(output_dir: Path) -> int | None:
+    """The step of a pretraining run's last checkpoint once the run has reached the steps it was started for (its
+    checkpoint's train_config.json says how many); None while it is under way or when it is gone."""
+    step = checkpoint_step(output_dir)
+    if step is None:
+        return None
+    config = read_json(output_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json") or {}
+    return step if step >= config.get("steps", step) else None
 
 
 def read_json(path: Path):

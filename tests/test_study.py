@@ -339,6 +339,12 @@ def test_a_record_keeps_an_evaluation_done_without_its_outputs_and_what_only_it_
     (last / "pretrained_model" / "model.safetensors").write_bytes(b"")
     (last.parent / "last").symlink_to("000002")
     assert not probe.done()
+    # A run under way (trained again on a new machine, its checkpoint short of the steps it was started for) is the
+    # same recipe on its way to the step the evaluation read: the record stands, and what else it read is not needed.
+    (last / "pretrained_model" / "train_config.json").write_text(json.dumps({"steps": 4}))
+    assert probe.done() and not study.needed(by_id["pretrain/ogbench_cube/action_idm_s0"], stages)
+    (last / "pretrained_model" / "train_config.json").write_text(json.dumps({"steps": 2}))  # a run of 2 steps
+    assert not probe.done()
     record["checkpoint_steps"] = [2, 4, 4]
     probe.record_path.write_text(json.dumps(record))
     assert probe.done()
