@@ -996,6 +996,21 @@ def md_table(header: list[str], rows: list[list[str]]) -> str:
     return markdown_table(header, rows)
 
 
+def stage_seconds(log: list[dict]) -> tuple[dict, dict]:
+    """Per stage, the seconds of every run (stopped ones included: the study's cost) and the seconds of each run
+    that finished it, its stopped and resumed parts summed. A stage finishes more than once when a new machine,
+    without the old one's outputs, makes again what a later stage reads."""
+    seconds, runs, since_last_run = {}, {}, {}
+    for entry in log:
+        if entry["status"] in ("ran", "resumed", "interrupted"):  # interrupted: the time a stopped run had
+            stage, t = entry["stage"], entry.get("seconds", 0.0)
+            seconds[stage] = seconds.get(stage, 0.0) + t
+            since_last_run[stage] = since_last_run.get(stage, 0.0) + t
+            if entry["status"] != "interrupted":
+                runs.setdefault(stage, []).append(since_last_run.pop(stage))
+    return seconds, runs
+
+
 def report(a, stages: list[Stage]) -> Path:
     p = {**PRESETS[a.preset], "name": a.preset}
     adopt_logs(a.out, a.records)
@@ -1012,15 +1027,16 @@ def report(a, stages: list[Stage]) -> Path:
 
     finished = [s for s in stages if s.finished()]
     log = read_stage_log(a.records)
-    seconds = {}
-    for entry in log:
-        if entry["status"] in ("ran", "resumed", "interrupted"):  # interrupted: the time a stopped run had
-            seconds[entry["stage"]] = seconds.get(entry["stage"], 0.0) + entry.get("seconds", 0.0)
+    seconds, runs = stage_seconds(log)
 
     def stage_time(s) -> str:  # a stopped stage's time so far must not read as a finished stage's
         if s.id not in seconds:
             return ""
-        return f" ({seconds[s.id] / 60:.1f} min{'' if s in finished else ' so far, not finished'})"
+        if s not in finished or s.id not in runs:
+            return f" ({seconds[s.id] / 60:.1f} min so far, not finished)"
+        made = runs[s.id]
+        return f" ({made[-1] / 60:.1f} min" + (
+            f"; made {len(made)} times, {seconds[s.id] / 60:.1f} min in all)" if len(made) > 1 else ")")
 
     commits = sorted({i["commit"] for i in invocations})
     machines = {json.dumps({k: v for k, v in i["machine"].items() if k != "load_average_1min"}, sort_keys=True)

@@ -375,3 +375,16 @@ def test_the_ablation_table_has_table_5s_state_and_transition_columns():
     assert list(rows) == labels
     for label in labels:
         assert rows[label] == pytest.approx([state[label], state[label] + 0.2, state[label] - 0.3], abs=0.006)
+
+
+def test_a_stage_made_again_shows_its_last_runs_time_and_the_total():
+    """A stage stopped and resumed is one run (its parts summed); a stage a new machine made again shows the run that
+    made its outputs, and the total of all its runs beside it, not the sum as if it were one run."""
+    log = [{"stage": "data/x", "status": "interrupted", "seconds": 100.0},
+           {"stage": "data/x", "status": "resumed", "seconds": 200.0},
+           {"stage": "data/x", "status": "skipped"},
+           {"stage": "pretrain/y", "status": "interrupted", "seconds": 50.0},
+           {"stage": "data/x", "status": "ran", "seconds": 600.0}]
+    seconds, runs = study.stage_seconds(log)
+    assert seconds == {"data/x": 900.0, "pretrain/y": 50.0}
+    assert runs == {"data/x": [300.0, 600.0]}  # pretrain/y has not finished a run
