@@ -7,7 +7,8 @@ Two measurements (docs/results.md section 10), on the same demos and env seeds a
   same for every offset size) before the policy reads it. The success kept at each offset is the precision an
   estimate of the cube pose must reach.
 - `estimate`: a policy trained with `--policy.estimate_env_state=true`, evaluated in LeRobot's loop, with the RMS
-  error of its own cube (x, y) estimate against the env's true pose, on every step and before the grasp.
+  error of its own cube (x, y) estimate against the env's true pose, on every step and before the grasp, and once
+  the cube has moved (lifted, handed over) of its (x, y), height and orientation.
 - `codec`: the same episodes of a recorded dataset rendered again live (the recording's seeds) and decoded from its
   video, through an `estimate_env_state` policy: the estimate's error on each. The demos are stored as lossy video
   while the env renders pristine frames, so a gap here is a train / eval mismatch of the frames themselves.
@@ -96,10 +97,16 @@ def run_bias(a) -> list[dict]:
     return rows
 
 
-def env_state_xy_stats(pre) -> tuple[torch.Tensor, torch.Tensor]:
-    """(mean, std) of the cube's (x, y) in the policy's normalizer: its estimate is in those units."""
+def env_state_stats(pre) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean, std) of the whole env state (the cube's x, y, z, qw, qx, qy, qz) in the policy's normalizer: its
+    estimate is in those units."""
     normalizer = next(step for step in pre.steps if hasattr(step, "stats") and ENV_STATE in (step.stats or {}))
-    return tuple(torch.as_tensor(normalizer.stats[ENV_STATE][k], dtype=torch.float32)[:2] for k in ("mean", "std"))
+    return tuple(torch.as_tensor(normalizer.stats[ENV_STATE][k], dtype=torch.float32) for k in ("mean", "std"))
+
+
+def env_state_xy_stats(pre) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean, std) of the cube's (x, y) in the policy's normalizer."""
+    return tuple(t[:2] for t in env_state_stats(pre))
 
 
 def load_estimate_policy(checkpoint: str):
@@ -130,29 +137,46 @@ def rms(err: torch.Tensor) -> float:
     return round(float(err.pow(2).mean().sqrt()), 2)
 
 
+def quaternion_angle_deg(q_est: torch.Tensor, q_true: torch.Tensor) -> torch.Tensor:
+    """(N, 4) and (N, 4) quaternions -> (N,) the rotation between them in degrees (the estimate normalized first;
+    q and -q are the same rotation)."""
+    dot = (torch.nn.functional.normalize(q_est, dim=1) * torch.nn.functional.normalize(q_true, dim=1)).sum(1).abs()
+    return torch.rad2deg(2 * torch.acos(dot.clamp(max=1.0)))
+
+
 def run_estimate(a) -> list[dict]:
-    """The estimate the head reads, against the true cube pose, in the eval loop itself."""
-    ckpt, policy, pre, post, mean, std = load_estimate_policy(a.checkpoint)
+    """The estimate the head reads, against the true cube pose, in the eval loop itself: the (x, y) on every step and
+    before the grasp, and once the cube has moved (lifted, handed over) also its height and orientation."""
+    ckpt, policy, pre, post, _, _ = load_estimate_policy(a.checkpoint)
+    mean, std = env_state_stats(pre)
     estimates, poses, still_flags, start = [], [], [], {}  # per step; and each episode's first (x, y)
-    policy.model.env_state_estimator.register_forward_hook(lambda m, i, out: estimates.append(out.detach()[0, :2]))
+    policy.model.env_state_estimator.register_forward_hook(lambda m, i, out: estimates.append(out.detach()[0]))
 
     def record(batch, seed, t):  # called before the policy reads the step, so the lists stay paired
-        true = batch[ENV_STATE][0, :2].float()
-        start.setdefault(seed, true)
+        true = batch[ENV_STATE][0].float()
+        start.setdefault(seed, true[:2])
         poses.append(true)
-        still_flags.append(bool((true - start[seed]).norm() <= 0.005))
+        still_flags.append(bool((true[:2] - start[seed]).norm() <= 0.005))
         return batch
 
     t0 = time.time()
     res = evaluate_inprocess(policy, pre, post, policy.config.cameras, (72, 96), a.n_eval, a.eval_seed,
                              observation_hook=record)
     true = torch.stack(poses)
-    err = ((torch.stack(estimates).float() * std + mean) - true).norm(dim=1) * 100
+    est = torch.stack(estimates).float() * std + mean  # (steps, 7): x, y, z, qw, qx, qy, qz
+    err = (est[:, :2] - true[:, :2]).norm(dim=1) * 100
     still = torch.as_tensor(still_flags)
+    moved = ~still
     row = {"measurement": "estimate", "checkpoint": str(ckpt), "n_eval": a.n_eval, "eval_seed": a.eval_seed, **res,
-           "rms_cm_all": rms(err), "rms_cm_pre_grasp": rms(err[still]), "eval_seconds": round(time.time() - t0, 1)}
+           "rms_cm_all": rms(err), "rms_cm_pre_grasp": rms(err[still]), "steps_moved": int(moved.sum()),
+           "rms_cm_moved": rms(err[moved]),
+           "rms_cm_z_moved": rms((est[moved, 2] - true[moved, 2]) * 100),
+           "rms_deg_rotation_moved": rms(quaternion_angle_deg(est[moved, 3:7], true[moved, 3:7])),
+           "eval_seconds": round(time.time() - t0, 1)}
     print(f"success {res['success_rate']:.2f}; the head's cube (x, y) estimate is off by {row['rms_cm_all']} cm RMS "
-          f"({row['rms_cm_pre_grasp']} cm before the grasp)", flush=True)
+          f"({row['rms_cm_pre_grasp']} cm before the grasp); once the cube has moved ({row['steps_moved']} steps): "
+          f"(x, y) {row['rms_cm_moved']} cm, height {row['rms_cm_z_moved']} cm, orientation "
+          f"{row['rms_deg_rotation_moved']} degrees RMS", flush=True)
     return [row]
 
 
