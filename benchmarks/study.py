@@ -1032,8 +1032,10 @@ def report(a, stages: list[Stage]) -> Path:
     def stage_time(s) -> str:  # a stopped stage's time so far must not read as a finished stage's
         if s.id not in seconds:
             return ""
-        if s not in finished or s.id not in runs:
+        if s not in finished:
             return f" ({seconds[s.id] / 60:.1f} min so far, not finished)"
+        if s.id not in runs:  # finished, but no run of it logged its end (only stopped parts)
+            return f" ({seconds[s.id] / 60:.1f} min)"
         made = runs[s.id]
         return f" ({made[-1] / 60:.1f} min" + (
             f"; made {len(made)} times, {seconds[s.id] / 60:.1f} min in all)" if len(made) > 1 else ")")
