@@ -104,16 +104,11 @@ def env_state_stats(pre) -> tuple[torch.Tensor, torch.Tensor]:
     return tuple(torch.as_tensor(normalizer.stats[ENV_STATE][k], dtype=torch.float32) for k in ("mean", "std"))
 
 
-def env_state_xy_stats(pre) -> tuple[torch.Tensor, torch.Tensor]:
-    """(mean, std) of the cube's (x, y) in the policy's normalizer."""
-    return tuple(t[:2] for t in env_state_stats(pre))
-
-
 def load_estimate_policy(checkpoint: str):
-    """`load_policy` for an estimate_env_state policy, plus the (mean, std) its cube (x, y) estimate is scaled by."""
+    """`load_policy` for an estimate_env_state policy, plus the (mean, std) its env state estimate is scaled by."""
     ckpt, policy, pre, post = load_policy(checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
                                           "train one with --policy.estimate_env_state=true")
-    return (ckpt, policy, pre, post, *env_state_xy_stats(pre))
+    return (ckpt, policy, pre, post, *env_state_stats(pre))
 
 
 def before_grasp(xy: torch.Tensor) -> torch.Tensor:
@@ -147,8 +142,7 @@ def quaternion_angle_deg(q_est: torch.Tensor, q_true: torch.Tensor) -> torch.Ten
 def run_estimate(a) -> list[dict]:
     """The estimate the head reads, against the true cube pose, in the eval loop itself: the (x, y) on every step and
     before the grasp, and once the cube has moved (lifted, handed over) also its height and orientation."""
-    ckpt, policy, pre, post, _, _ = load_estimate_policy(a.checkpoint)
-    mean, std = env_state_stats(pre)
+    ckpt, policy, pre, post, mean, std = load_estimate_policy(a.checkpoint)
     estimates, poses, still_flags, start = [], [], [], {}  # per step; and each episode's first (x, y)
     policy.model.env_state_estimator.register_forward_hook(lambda m, i, out: estimates.append(out.detach()[0]))
 
@@ -188,7 +182,7 @@ def estimate_xy(policy, frames: torch.Tensor, gap: int, mean, std) -> torch.Tens
     pair = torch.stack([frames[(t - gap).clamp_min(0)], frames[t]], dim=1)
     pair = policy._at_training_size(pair, policy.config.cameras[0])  # as the policy does with its input frames
     visual = policy.model._visual_features(policy.model.encode([pair]))
-    return policy.model.env_state_estimator(visual)[:, :2] * std + mean
+    return policy.model.env_state_estimator(visual)[:, :2] * std[:2] + mean[:2]
 
 
 def run_heldout(a) -> list[dict]:
