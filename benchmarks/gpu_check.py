@@ -22,13 +22,11 @@ import argparse
 import json
 import re
 import statistics
-import sys
 import time
 from datetime import datetime
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
-from aloha_transfer_cube import flag_value, override  # noqa: E402  (a preset's flag lists: one home)
+from lerobot_psg.recipe import flag_value, override
 
 STAGES = ("pretrain", "train", "eval")
 OUTPUT_DIRS = {"pretrain": "world_model", "train": "policy"}  # examples/aloha_transfer_cube.py's --output_dir per stage

@@ -44,8 +44,7 @@ from pathlib import Path
 from pretrain_throughput import measure
 from results_section import REPO, git_commit, write_section
 
-sys.path.insert(0, str(REPO / "examples"))
-from aloha_transfer_cube import flag_value  # noqa: E402  (a preset's flag lists: one home)
+from lerobot_psg.recipe import flag_value
 
 BIN = Path(sys.executable).parent
 SCALING_MD = REPO / "docs" / "scaling.md"

@@ -115,7 +115,7 @@ def main():
     h, w = a.height, a.width
     candidates = {
         # The CPU preset's 64 px ViT with OFT's ALOHA chunk (25) and the paper's (8), and the GPU preset's ViT. The
-        # example configs use chunk 16 (benchmarks/chunk_size_sweep.py); a query costs about the same at 8 or 25.
+        # example configs use chunk 16 (docs/history.md, section 6: the chunk-size sweep); a query costs about the same at 8 or 25.
         "psg_jepa cpu-preset chunk25": lambda: psg_jepa(h, w, "cpu", 25, 25),
         "psg_jepa cpu-preset chunk8": lambda: psg_jepa(h, w, "cpu", 8, 8),
         "psg_jepa lewm-preset chunk25": lambda: psg_jepa(h, w, "lewm", 25, 25),

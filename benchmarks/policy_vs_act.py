@@ -59,16 +59,14 @@ from pathlib import Path
 import numpy as np
 
 from aloha_eval import lerobot_eval_aloha_fast
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
-from aloha_transfer_cube import (  # noqa: E402
-    default_sigint, exits_when_stopped, flag_value, override, stop_child, stopped_by_sigterm,
-)
-from results_section import REPO, busy_cores, git_commit, machine, shown, write_section  # noqa: E402
+from results_section import REPO, busy_cores, git_commit, machine, shown, write_section
 
-from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS  # noqa: E402
-from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of  # noqa: E402
-from lerobot_psg.recording_meta import recorded_render_flags  # noqa: E402
-from lerobot_psg.staging import write_atomic  # noqa: E402
+from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
+from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
+from lerobot_psg.recipe import env_state_of, flag_value, override, reads_object_labels
+from lerobot_psg.recording_meta import recorded_render_flags
+from lerobot_psg.stage_runner import default_sigint, exits_when_stopped, stop_child
+from lerobot_psg.staging import write_atomic
 
 BIN = Path(sys.executable).parent
 REPO_ID = "local/aloha_transfer_cube"
@@ -175,10 +173,6 @@ def without_privileged_state(flags: list[str], features: dict) -> list[str]:
     return with_flags(flags, policy__state_keys=f"[{','.join(kept)}]")
 
 
-def is_true(flags: list[str], name: str) -> bool:
-    return str(flag_value(flags, name)).lower() in ("true", "1", "yes")
-
-
 def check_demos(root: Path, methods: list[str], preset: dict, episodes: int) -> None:
     """Refuse what would make the comparison unfair or fail hours in: no method may read the true cube pose as an
     input (ACT gets a copy of the demos without it, see act_demos; psg_jepa may learn it as a label only)."""
@@ -186,13 +180,14 @@ def check_demos(root: Path, methods: list[str], preset: dict, episodes: int) -> 
     if episodes > info["total_episodes"]:
         raise SystemExit(f"--episodes={episodes} but {root} has {info['total_episodes']} episodes")
     if any(m != "act" for m in methods):
-        if is_true(preset["train"], "policy.use_env_state"):
+        env_state = env_state_of(preset["train"])  # its deprecated spellings folded in
+        if env_state == "input":
             raise SystemExit(f"the preset's head reads {ENV_STATE} (the true cube pose) as an input "
-                             "(--policy.use_env_state=true): a privileged input that ACT does not get and aloha_fast "
+                             "(--policy.env_state=input): a privileged input that ACT does not get and aloha_fast "
                              "does not report at eval here. Learn it as a label instead: "
-                             "--policy.estimate_env_state=true")
-        if is_true(preset["train"], "policy.estimate_env_state") and ENV_STATE not in info["features"]:
-            raise SystemExit(f"the preset's --policy.estimate_env_state=true learns {ENV_STATE} from the demos, and "
+                             "--policy.env_state=estimate (or estimate+visual)")
+        if env_state != "none" and ENV_STATE not in info["features"]:
+            raise SystemExit(f"the preset's --policy.env_state={env_state} learns {ENV_STATE} from the demos, and "
                              f"{root} has none: record them with it (lerobot-psg-record ... --env_state)")
 
 
@@ -310,13 +305,6 @@ def run_name(method: str, seed: int | str, readout: str | None, setting: str | N
     if method == "act":
         return f"{method}_s{seed}"
     return "_".join([method, *([setting] if setting else []), *([readout] if readout else []), f"s{seed}"])
-
-
-def reads_object_labels(preset: dict) -> bool:
-    """Whether a preset learns from observation.environment_state, the object pose only a simulator writes: as a
-    pretraining target, as the policy's input or as its estimator's label."""
-    return (ENV_STATE in (flag_value(preset["pretrain"], "policy.state_keys") or "")
-            or is_true(preset["train"], "policy.use_env_state") or is_true(preset["train"], "policy.estimate_env_state"))
 
 
 def encode_section(preset: dict, readout: str | None) -> dict:

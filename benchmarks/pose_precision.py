@@ -1,12 +1,13 @@
 """How precisely must psg_jepa know the ALOHA cube, and how precisely does a frozen encoder place it?
 
-Two measurements (docs/results.md section 10), on the same demos and env seeds as benchmarks/policy_levers.py:
+Measurements (docs/history.md section 10) on the demos of a lerobot-psg-record dataset and env seeds from 1000:
 
-- `bias`: a policy on the true cube pose (`policy_levers.py --state_only --env_state --save <dir>`), evaluated on
+- `bias`: a policy on the true cube pose (`lerobot-train --policy.type=psg_jepa --policy.camera_keys=[]
+  --policy.env_state=input ...` on demos recorded with `--env_state`), evaluated on
   aloha_fast with the cube's (x, y) shifted by a fixed offset per episode (a random direction per env seed, the
   same for every offset size) before the policy reads it. The success kept at each offset is the precision an
   estimate of the cube pose must reach.
-- `estimate`: a policy trained with `--policy.estimate_env_state=true`, evaluated in LeRobot's loop, with the RMS
+- `estimate`: a policy trained with `--policy.env_state=estimate+visual`, evaluated in LeRobot's loop, with the RMS
   error of its own cube (x, y) estimate against the env's true pose, on every step and before the grasp, and once
   the cube has moved (lifted, handed over) of its (x, y), height and orientation.
 - `codec`: the same episodes of a recorded dataset rendered again live (the recording's seeds) and decoded from its
@@ -40,10 +41,42 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from policy_levers import REPO_ID, evaluate_inprocess  # noqa: E402
-
+REPO_ID = "local/aloha_transfer_cube"
 ENV_STATE = "observation.environment_state"
+
+
+@torch.no_grad()
+def evaluate_inprocess(policy, pre, post, cams: list[str], image_hw, n_episodes: int, first_seed: int,
+                       observation_hook=None):
+    """lerobot-eval's loop for one env: LeRobot's observation conversion, the policy's processors, its queue, on
+    aloha_fast with env seeds first_seed + i. `observation_hook(batch, seed, t)`, if given, may change the converted
+    observation before the policy sees it (`bias` shifts the cube pose with it, which lerobot-eval cannot)."""
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_psg.sim.aloha import FastAlohaEnv
+
+    env = FastAlohaEnv("transfer_cube", cameras=tuple(c.split(".")[-1] for c in cams), image_size=image_hw,
+                       include_env_state=True)
+    rewards = []
+    for seed in range(first_seed, first_seed + n_episodes):
+        obs, _ = env.reset(seed=seed)
+        policy.reset()
+        best = 0.0
+        for t in range(400):  # aloha_fast's episode_length
+            batch = preprocess_observation({k: (np.ascontiguousarray(v) if isinstance(v, np.ndarray) else
+                                                {c: np.ascontiguousarray(i) for c, i in v.items()})
+                                            for k, v in obs.items()})
+            if observation_hook is not None:
+                batch = observation_hook(batch, seed, t)
+            action = post(policy.select_action(pre(batch)))[0].numpy()
+            obs, reward, terminated, _, _ = env.step(action)
+            best = max(best, reward)
+            if terminated:
+                break
+        rewards.append(best)
+    rewards = np.asarray(rewards)
+    return {"success_rate": float(np.mean(rewards == 4)), "avg_max_reward": float(rewards.mean()),
+            "max_rewards": rewards.tolist()}
 
 
 def episodes(spec: str) -> list[int]:
@@ -83,8 +116,9 @@ def load_policy(checkpoint: str, needs: str, fix: str):
 
 def run_bias(a) -> list[dict]:
     ckpt, policy, pre, post = load_policy(a.checkpoint, "uses_env_state", f"it does not read {ENV_STATE}: train "
-                                          "one on the true cube pose first (benchmarks/policy_levers.py "
-                                          "--state_only --env_state --save <dir>)")
+                                          "one on the true cube pose first (lerobot-train --policy.type=psg_jepa "
+                                          "--policy.camera_keys=[] --policy.env_state=input, on demos recorded "
+                                          "with lerobot-psg-record --env_state)")
     rows = []
     for cm in (float(x) for x in a.offsets_cm.split(",")):
         t0 = time.time()
@@ -107,7 +141,7 @@ def env_state_stats(pre) -> tuple[torch.Tensor, torch.Tensor]:
 def load_estimate_policy(checkpoint: str):
     """`load_policy` for an estimate_env_state policy, plus the (mean, std) its env state estimate is scaled by."""
     ckpt, policy, pre, post = load_policy(checkpoint, "estimates_env_state", f"it does not estimate {ENV_STATE}: "
-                                          "train one with --policy.estimate_env_state=true")
+                                          "train one with --policy.env_state=estimate+visual (or estimate)")
     return (ckpt, policy, pre, post, *env_state_stats(pre))
 
 

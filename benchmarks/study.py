@@ -53,11 +53,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
-from aloha_transfer_cube import checkpoint_step, exits_when_stopped, run, stage_env, train_stage  # noqa: E402
-from results_section import REPO, RESULTS_MD, git_commit, machine, shown, write_section  # noqa: E402
+from results_section import REPO, RESULTS_MD, git_commit, machine, shown, write_section
 
-from lerobot_psg.staging import write_atomic  # noqa: E402
+from lerobot_psg.stage_runner import checkpoint_step, exits_when_stopped, run, stage_env, train_stage
+from lerobot_psg.staging import write_atomic
 
 BIN = Path(sys.executable).parent
 KINDS = ("data", "pretrain", "probe", "rollout", "plan")

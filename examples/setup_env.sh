@@ -40,6 +40,7 @@ export PATH="$VENV/bin:$PATH"
 export PY="$VENV/bin/python"
 # OMP_NUM_THREADS is left as it is: one thread is right for a CPU run (on a small shared CPU more OpenMP threads make
 # every step slower, not faster), not for a GPU run, and only the command knows its device. The driver
-# (examples/aloha_transfer_cube.py, stage_env) sets it per device unless it is set; tests/run.sh sets 1 (CPU tests).
+# (examples/aloha_transfer_cube.py, with lerobot_psg/stage_runner.py's stage_env) sets it per device unless it is set;
+# tests/run.sh sets 1 (CPU tests).
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 export HF_HUB_OFFLINE="${HF_HUB_OFFLINE:-1}"

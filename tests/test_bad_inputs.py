@@ -39,7 +39,7 @@ psg_jepa, building and training
   unknown task string                          test_policy_unit.py::test_task_conditioning
   encoded dataset: wrong readout, preload on an image dataset, preload without freeze_encoder
       test_encoded_dataset.py::test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy,
-      test_frozen_cache.py::test_the_cache_refuses_an_encoder_that_trains
+      test_policy_unit.py::test_preloading_an_encoder_that_trains_is_refused
 psg_jepa, select_action
   NaN / inf state or image at a query          test_policy_unit.py::test_a_non_finite_state_never_becomes_an_action
   camera or state missing from the observation  test_policy_unit.py::test_error_missing_camera_at_eval,

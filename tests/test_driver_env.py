@@ -24,7 +24,10 @@ def driver_module():
 
 @pytest.fixture(scope="module")
 def stage_env():
-    return driver_module().stage_env
+    from lerobot_psg.stage_runner import stage_env
+
+    assert driver_module().stage_env is stage_env  # the driver's stages run in what it returns
+    return stage_env
 
 
 @pytest.mark.parametrize("device,threads", [("cpu", "1"), ("cuda", "8"), ("mps", "8")])

@@ -123,9 +123,8 @@ def test_the_example_trains_and_evaluates_on_it(hub_layout, paper_run):
     assert set(summary["seconds"]) == {"pretrain", "train", "eval"}
 
 
-# lerobot-psg-encode (lerobot_psg/policy/encoded_dataset.py, write_encoded_dataset) writes every numeric column as
-# float32, so the Hub layout's boolean next.done is refused; the test says so until that is fixed, then passes.
-ENCODE_BOOL_BUG = "The feature 'next.done' of dtype 'float32' is not of the expected dtype 'bool'"
+# The Hub layout's next.done is boolean: lerobot-psg-encode writes each column in its feature's dtype (it once wrote
+# every one as float32, which LeRobot refused).
 
 
 def test_a_frozen_preset_encodes_the_dataset_and_trains_on_it(hub_layout, paper_run, tmp_path):
@@ -133,10 +132,11 @@ def test_a_frozen_preset_encodes_the_dataset_and_trains_on_it(hub_layout, paper_
     result = run_driver("--config", "frozen_labelfree", f"--dataset.root={hub_layout}", "--out", str(out),
                         f"--encoder_path={paper_run[0] / 'world_model'}", "--train_steps", "2",
                         "--eval_episodes", "0")
-    if result.returncode != 0 and ENCODE_BOOL_BUG in result.stdout + result.stderr:
-        pytest.xfail("lerobot-psg-encode refuses the boolean next.done: " + ENCODE_BOOL_BUG)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert (out / "data_encoded" / "meta" / "psg_encoded.json").is_file()
+    source = json.loads((hub_layout / "meta" / "info.json").read_text())["features"]
+    encoded = json.loads((out / "data_encoded" / "meta" / "info.json").read_text())["features"]
+    assert source["next.done"]["dtype"] == "bool" and encoded["next.done"]["dtype"] == "bool"
     assert (out / "policy/checkpoints/last/pretrained_model/model.safetensors").is_file()
     assert "no evaluation (--eval_episodes 0)" in result.stdout and "Trained policy (not evaluated)" in result.stdout
 

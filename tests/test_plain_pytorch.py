@@ -11,6 +11,19 @@ def test_world_model_sources_do_not_import_lerobot():
         assert "import lerobot" not in text and "from lerobot." not in text.replace("from lerobot_psg", ""), path
 
 
+def test_the_package_reaches_into_neither_examples_nor_benchmarks():
+    """examples/ and benchmarks/ import the package (lerobot_psg/recipe.py, stage_runner.py), never the other way;
+    the world model imports neither of those drivers' helpers."""
+    package = WORLD_MODEL.parent
+    for path in package.rglob("*.py"):
+        text = path.read_text()
+        assert "sys.path" not in text and "aloha_transfer_cube import" not in text, path
+        assert "results_section" not in text and "import study" not in text, path
+    for path in WORLD_MODEL.rglob("*.py"):
+        text = path.read_text()
+        assert "lerobot_psg.recipe" not in text and "lerobot_psg.stage_runner" not in text, path
+
+
 def test_world_model_runs_where_lerobot_cannot_be_imported():
     code = (
         "import sys; sys.modules['lerobot'] = None\n"  # any `import lerobot` now raises ImportError

@@ -542,3 +542,9 @@ def test_lerobot_windows_only_cameras_and_action_for_the_policy(synthetic_datase
     assert set(windows) == {"observation.images.top", "action"}
     assert len(windows["observation.images.top"]) == 2 and len(windows["action"]) == 4
     assert factory.resolve_delta_timestamps(PSGJEPAConfig(preload_encoded=True, freeze_encoder=True), meta) is None
+
+
+def test_preloading_an_encoder_that_trains_is_refused():
+    # The stored outputs are a frozen encoder's: a fine-tuned one would train on stale latents.
+    with pytest.raises(PSGConfigError, match="preload_encoded=true trains on a frozen encoder's stored outputs"):
+        PSGJEPAConfig(preload_encoded=True, freeze_encoder=False)

@@ -152,15 +152,28 @@ def test_demos_without_env_state_are_acts_as_they_are(synthetic_dataset_no_state
 
 
 def test_check_demos_and_pretraining_state_keys(demos, synthetic_dataset_no_state):
-    preset = {"train": ["--policy.estimate_env_state=true"]}
+    preset = {"train": ["--policy.env_state=estimate"]}
     pva.check_demos(demos, ["psg", "act"], preset, episodes=3)  # the label only: allowed, ACT gets the copy
     with pytest.raises(SystemExit, match="has 3 episodes"):
         pva.check_demos(demos, ["act"], preset, episodes=4)
-    with pytest.raises(SystemExit, match="use_env_state"):
-        pva.check_demos(demos, ["psg"], {"train": ["--policy.use_env_state=true"]}, episodes=3)
-    with pytest.raises(SystemExit, match="has none"):
+    with pytest.raises(SystemExit, match=r"as an input \(--policy.env_state=input\): a privileged input"):
+        pva.check_demos(demos, ["psg"], {"train": ["--policy.env_state=input"]}, episodes=3)
+    with pytest.raises(SystemExit, match=r"--policy.env_state=estimate learns .* has none: record them with it"):
         pva.check_demos(synthetic_dataset_no_state, ["psg"], preset, episodes=2)
     pva.check_demos(synthetic_dataset_no_state, ["act"], preset, episodes=2)
+    pva.check_demos(synthetic_dataset_no_state, ["psg"], {"train": ["--policy.env_state=none"]}, episodes=2)
+    # The deprecated spellings are still understood, folded as the config folds them.
+    with pytest.raises(SystemExit, match=r"\(--policy.env_state=input\): a privileged input"):
+        pva.check_demos(demos, ["psg"], {"train": ["--policy.use_env_state=true"]}, episodes=3)
+    with pytest.raises(SystemExit, match=r"--policy.env_state=estimate\+visual learns .* has none"):
+        pva.check_demos(synthetic_dataset_no_state, ["psg"], {"train": ["--policy.estimate_env_state=true"]},
+                        episodes=2)
+    assert pva.reads_object_labels({"pretrain": [], "train": ["--policy.estimate_env_state=true",
+                                                              "--policy.head_reads_visual=false"]})
+    assert pva.reads_object_labels({"pretrain": [f"--policy.state_keys=[observation.state,{ENV_STATE}]"],
+                                    "train": []})
+    assert not pva.reads_object_labels({"pretrain": ["--policy.state_keys=[observation.state]"],
+                                        "train": ["--policy.env_state=none"]})
 
     flags = ["--steps=10", f"--policy.state_keys=[observation.state,{ENV_STATE}]"]
     assert pva.without_privileged_state(flags, pva.dataset_features(demos)) == flags
@@ -322,6 +335,8 @@ def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_pat
     import threading
     import time
 
+    from lerobot_psg.stage_runner import stopped_by_sigterm
+
     pid_file, stopped_by = tmp_path / "child.pid", tmp_path / "stopped_by"
     child = (f"import os, time\nopen({str(pid_file)!r}, 'w').write(str(os.getpid()))\ntry:\n    time.sleep(120)\n"
              f"except KeyboardInterrupt:\n    open({str(stopped_by)!r}, 'w').write('SIGINT')\n")
@@ -335,7 +350,7 @@ def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_pat
     ignored = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in a driver started by `nohup ... &`
     try:
         threading.Thread(target=sigterm_once_started, daemon=True).start()
-        with pytest.raises(KeyboardInterrupt), pva.stopped_by_sigterm():
+        with pytest.raises(KeyboardInterrupt), stopped_by_sigterm():
             pva.run_logged([sys.executable, "-c", child], tmp_path / "run.log")
     finally:
         signal.signal(signal.SIGINT, ignored)

@@ -7,9 +7,11 @@ from pathlib import Path
 import draccus
 import pytest
 
-from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+from lerobot_psg.errors import PSGConfigError
+from lerobot_psg.policy.configuration_psg_jepa import ENV_STATE_ALIASES, PSGJEPAConfig
 from lerobot_psg.policy.encoded_dataset import readout_flags
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+from lerobot_psg.recipe import check_preset, env_state_of, preset_needs, reads_object_labels
 from lerobot_psg.world_model.config import variant_names
 
 PRESETS = sorted((Path(__file__).resolve().parent.parent / "configs" / "policy").glob("*.json"))
@@ -29,6 +31,9 @@ def test_preset_flags_parse_into_the_configs(preset):
     policy = draccus.parse(config_class=PSGJEPAConfig, args=policy_flags(train))
     if policy.env_state.startswith("estimate"):  # the pose is a training label: the demos must record it
         assert p["record"].get("env_state"), f"{preset.name} estimates the env state but records none"
+    assert env_state_of(p["train"]) == policy.env_state  # the recipe reads the flags as the config does
+    deprecated = [f for f in p["train"] if f.split("=")[0].removeprefix("--policy.") in ENV_STATE_ALIASES]
+    assert not deprecated, f"{preset.name}: {deprecated} are deprecated, say it with --policy.env_state"
     for flag in p["train"] + p["pretrain"]:
         assert flag.startswith("--") and "=" in flag, f"{preset.name}: {flag!r} is not --name=value"
 
@@ -54,14 +59,48 @@ def test_the_example_loads_every_preset(preset):
 
 
 def test_a_fact_stated_twice_is_refused_before_anything_runs():
-    example = example_module()
     preset = json.loads(PRESETS[0].read_text())
     preset.setdefault("encode", {"visual_readout": "cls"})
     with pytest.raises(SystemExit, match="repeats the 'encode' section"):
-        example.check_preset({**preset, "train": [*preset["train"], "--policy.visual_readout=cls"]}, "p.json")
+        check_preset({**preset, "train": [*preset["train"], "--policy.visual_readout=cls"]}, "p.json")
     for restated in ("--env.cheap_shading=false", "--env.render_height=480"):
         with pytest.raises(SystemExit, match="restates how the demos were rendered"):
-            example.check_preset({**preset, "eval": [*preset["eval"], restated]}, "p.json")
+            check_preset({**preset, "eval": [*preset["eval"], restated]}, "p.json")
+
+
+def test_a_preset_name_without_the_repository_says_how_to_install_it(monkeypatch, tmp_path):
+    import lerobot_psg.recipe as recipe
+
+    monkeypatch.setattr(recipe, "POLICY_PRESETS", tmp_path / "configs" / "policy")  # as installed without the repo
+    with pytest.raises(SystemExit, match=r"no preset 'cpu', and no .*configs/policy to find it in: .*pip install -e"):
+        recipe.load_preset("cpu")
+    assert recipe.load_preset(str(PRESETS[0]))["env"].startswith("aloha_")  # a preset file still loads
+
+
+@pytest.mark.parametrize("flags,env_state", [
+    ([], "none"), (["--policy.env_state=input"], "input"), (["--policy.env_state=estimate"], "estimate"),
+    (["--policy.use_env_state=true"], "input"), (["--policy.estimate_env_state=true"], "estimate+visual"),
+    (["--policy.estimate_env_state=true", "--policy.head_reads_visual=false"], "estimate"),
+    (["--policy.env_state=estimate", "--policy.head_reads_visual=false"], "estimate"),
+    (["--policy.use_env_state=false", "--policy.estimate_env_state=false"], "none")])
+def test_what_a_presets_head_does_with_the_env_state(flags, env_state):
+    train = ["--steps=10", *flags]
+    assert env_state_of(train) == env_state
+    assert reads_object_labels({"pretrain": ["--policy.state_keys=[observation.state]"], "train": train}) == \
+        (env_state != "none")
+    assert ("observation.environment_state" in preset_needs({"pretrain": [], "train": train})) == \
+        (env_state != "none")
+
+
+@pytest.mark.parametrize("flags,match", [
+    (["--policy.use_env_state=true", "--policy.estimate_env_state=true"], "drop --policy.use_env_state"),
+    (["--policy.head_reads_visual=false"], "leaves the cameras unread"),
+    (["--policy.env_state=input", "--policy.estimate_env_state=true"], "contradicts --policy.env_state=input"),
+    (["--policy.env_state=sometimes"], "unknown env_state"),
+    (["--policy.use_env_state=maybe"], "true or false")])
+def test_contradicting_env_state_flags_are_refused_as_the_config_refuses_them(flags, match):
+    with pytest.raises(PSGConfigError, match=match):
+        env_state_of(flags)
 
 
 def test_aloha_fast_evaluates_in_the_shading_the_demos_were_recorded_in(tmp_path):

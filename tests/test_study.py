@@ -243,7 +243,7 @@ def test_a_sitting_defers_an_evaluation_that_would_not_fit_and_stops_when_its_ho
 
 def test_two_runs_writing_one_folder_keep_each_others_stage_timings(tmp_path):
     """A study run with --stages beside the main one: each writes its own stage's time and keeps the other's."""
-    from aloha_transfer_cube import run
+    from lerobot_psg.stage_runner import run
 
     main, side = {}, {}  # what each process read at its start: nothing yet
     run([sys.executable, "-c", "pass"], tmp_path / "a.log", main, "pretrain/x")

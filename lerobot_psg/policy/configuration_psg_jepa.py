@@ -119,6 +119,23 @@ def _env_state_of(use_env_state: bool = False, estimate_env_state: bool = False,
     return "none"
 
 
+def fold_env_state(env_state: str, given: dict[str, bool]) -> str:
+    """env_state's value from it and the deprecated flags `given` (those set, by name, as ENV_STATE_ALIASES): an
+    env_state other than "none" must agree with each, else they decide it (_env_state_of). An unknown env_state, or
+    flags that contradict each other or it, raise PSGConfigError."""
+    if env_state not in ENV_STATES:
+        raise PSGConfigError(f"unknown env_state {env_state!r}; choose one of {', '.join(ENV_STATES)}")
+    if not given:
+        return env_state
+    if env_state != "none":  # both spellings: they must agree
+        for name, value in given.items():
+            if ENV_STATE_ALIASES[name](env_state) != value:
+                raise PSGConfigError(f"--policy.{name}={str(value).lower()} (deprecated) contradicts "
+                                     f"--policy.env_state={env_state}: drop --policy.{name}")
+        return env_state
+    return _env_state_of(**given)
+
+
 @PreTrainedConfig.register_subclass("psg_jepa")
 @dataclass
 class PSGJEPAConfig(PreTrainedConfig):
@@ -292,17 +309,9 @@ class PSGJEPAConfig(PreTrainedConfig):
         given = {name: getattr(self, name) for name in ENV_STATE_ALIASES if getattr(self, name) is not None}
         for name in ENV_STATE_ALIASES:
             setattr(self, name, None)
-        if self.env_state not in ENV_STATES:
-            raise PSGConfigError(f"unknown env_state {self.env_state!r}; choose one of {', '.join(ENV_STATES)}")
+        self.env_state = fold_env_state(self.env_state, given)
         if not given:
             return
-        if self.env_state != "none":  # both spellings: they must agree
-            for name, value in given.items():
-                if ENV_STATE_ALIASES[name](self.env_state) != value:
-                    raise PSGConfigError(f"--policy.{name}={str(value).lower()} (deprecated) contradicts "
-                                         f"--policy.env_state={self.env_state}: drop --policy.{name}")
-        else:
-            self.env_state = _env_state_of(**given)
         logger.warning("--policy.%s: deprecated, --policy.env_state=%s says the same", "/".join(given),
                        self.env_state)
 

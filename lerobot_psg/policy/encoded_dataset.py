@@ -106,7 +106,8 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
     t0 = time.time()
     encoded = encode_table(encoder, readout, table, cameras, repo_id, batch_size, device=device).flatten(2).numpy()
     per_camera = {cam: encoded[:, i] for i, cam in enumerate(cameras)}
-    columns = {k: table.column(k).astype(np.float32) for k in numeric}
+    # Each column in its feature's own dtype: LeRobot refuses a bool `next.done` written as float32.
+    columns = {k: table.column(k).astype(np.dtype(features[k]["dtype"])) for k in numeric}
     tasks = source.episodes["tasks"]
 
     starts = np.r_[0, np.flatnonzero(np.diff(table.episode)) + 1, len(table)]

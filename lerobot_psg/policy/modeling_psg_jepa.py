@@ -209,8 +209,8 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
                       estimate: Tensor | None = None, env_state: Tensor | None = None, index=None
                       ) -> tuple[Tensor, dict]:
         """The L1 of the action chunk [+ env_state_loss_weight * the MSE of the estimated env state], and what
-        lerobot-train logs of it. Every training path (lerobot-train on images, on encoded data, preloaded, and
-        frozen_cache.train_head) goes through here."""
+        lerobot-train logs of it. Every training path (lerobot-train on images, on encoded data, preloaded) goes
+        through here."""
         loss = self._l1_loss(actions_hat, actions, is_pad, index)
         info = {"l1_loss": loss.item()}
         if estimate is not None:
@@ -438,7 +438,7 @@ class PSGJEPA(nn.Module):
         """List over cameras of (B, 2, C, H, W) -> what the encoder contributes, before anything trainable of the
         policy: (B, cameras, 2, *frame_shape) (lerobot_psg/policy/readout.py: latents for "cls", ViT tokens for
         "patches"). None without cameras. With a frozen encoder this is fixed per frame, so it can be computed once and reused
-        (`lerobot_psg.policy.frozen_cache`)."""
+        (lerobot-psg-encode, `lerobot_psg.policy.encoded_dataset`)."""
         if self.encoder is None:
             return None
         frozen = self.config.freeze_encoder

@@ -1,6 +1,6 @@
 """`--policy.preload_encoded=true`: every frame of a `lerobot-psg-encode` dataset in memory, and the training windows
 lerobot-train would have queried built from it by frame index (`head_batch`: the earlier frame, the action chunk
-and its padding). `frozen_cache` builds the same table from the frames themselves."""
+and its padding)."""
 
 from __future__ import annotations
 
