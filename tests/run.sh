@@ -10,7 +10,8 @@ if [ "$#" -eq 0 ]; then set -- -m "not slow"; fi
 # The test files spread over the cores (pytest-xdist), each file on one worker so its module fixtures (a tiny
 # pretrained encoder, recorded demos) are built once: about half the wall time on 2 cores. PSG_TEST_WORKERS=0 runs
 # serially; the test extra installs pytest-xdist.
-WORKERS="${PSG_TEST_WORKERS:-$(nproc 2>/dev/null || echo 1)}"
+# (nproc alone would answer OMP_NUM_THREADS, set to 1 above.)
+WORKERS="${PSG_TEST_WORKERS:-$(env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc 2>/dev/null || echo 1)}"
 if [ "$WORKERS" -gt 1 ] && "$PY" -c "import xdist" >/dev/null 2>&1; then
   set -- -n "$WORKERS" --dist loadfile "$@"
 fi
