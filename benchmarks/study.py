@@ -98,7 +98,7 @@ PRESETS: dict[str, dict] = {
         "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--state_targets=auto"],
         "plan_dataset": "ogbench_cube",
         "plan": ["--env=ogbench_cube", "--epochs=5,25", "--data_fractions=0.25,1.0", "--num_eval_episodes=20",
-                 "--max_steps=200"],
+                 "--max_steps=200", "--protocol=full_task"],  # the recorded cells' protocol (LeWM's replay: next)
         "plan_seeds": [0],  # planner seeds per world-model seed; the spread reported is over world-model seeds
         # LeWM's CEM (300 samples, 30 elites, 30 iterations) costs about 9x this per env decision on 2 cores.
         "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
@@ -137,7 +137,7 @@ PRESETS: dict[str, dict] = {
         "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--state_targets=auto", "--device=cuda"],
         "plan_dataset": "ogbench_cube",
         "plan": ["--env=ogbench_cube", "--epochs=5,10,25,100", "--data_fractions=0.05,0.25,0.5,1.0",
-                 "--num_eval_episodes=50", "--max_steps=200", "--device=cuda"],
+                 "--num_eval_episodes=50", "--max_steps=200", "--protocol=full_task", "--device=cuda"],
         "plan_seeds": [0],
         "cem": [],  # LeWM's own settings (the CLI's defaults)
         "estimate_s": {"data": 900, "pretrain": 3600, "probe": 600, "rollout": 120, "plan": 3600},  # guesses

@@ -101,6 +101,8 @@ def run_episode(policy, episode, max_steps: int, execute: int | None = None) -> 
     """One goal-reaching episode; success as soon as the env reports it. `execute`: actions of each chunk run
     before re-planning (None: the whole chunk)."""
     image, goal = episode.reset()
+    if hasattr(policy, "attach"):  # the oracles read the episode's simulator state (evaluation/oracles.py)
+        policy.attach(episode)
     policy.start(goal)
     steps = 0
     while steps < max_steps:
@@ -128,6 +130,10 @@ class TimedPolicy:
 
     def start(self, goal_image: np.ndarray) -> None:
         self.policy.start(goal_image)
+
+    def attach(self, episode) -> None:
+        if hasattr(self.policy, "attach"):
+            self.policy.attach(episode)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()

@@ -8,13 +8,23 @@ GC-IDM: for every encoder x data fraction x seed one planner is trained (constan
 and each snapshot is run closed loop on the same goal instances. CEM (LeWM's planner, evaluation/cem.py) needs no
 training: it plans over each checkpoint's own predictor, once per seed, on the same instances. A random policy on
 the same instances is the floor. Every closed-loop run also records its planning wall time per env step.
+
+On ogbench_cube the default protocol is LeWM's and the paper's replay (--protocol=replay): start = the recorded
+simulator state of a held-out demonstration's frame t, goal = its frame t + --goal_offset (25), budget 2 x that; the
+whole-task protocol (random arm pose, OGBench task goal, 200 steps) is --protocol=full_task. The oracles
+(evaluation/oracles.py) run on the same instances: --planners=expert (OGBench's scripted expert, the harness check),
+demo (the demonstration's own actions), gcidm_state (GC-IDM on the simulator state, the planner's ceiling); they need
+no encoder:
+
+    lerobot-psg-plan --planners=expert,demo,random --dataset.repo_id=<repo> --dataset.root=<folder> --env=ogbench_cube
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from tqdm import tqdm
@@ -26,15 +36,24 @@ from lerobot_psg.evaluation.common_cli import parse_floats, parse_ints, run_main
 from lerobot_psg.evaluation.dataset import DatasetArgs, iterate_images, load_frame_table
 from lerobot_psg.evaluation.encoders import build_encoders, embed_all
 from lerobot_psg.evaluation.gcidm import PlannerData, PlannerTraining, make_planner, offline_action_mse, train_gcidm
-from lerobot_psg.evaluation.goal_envs import (ENV_CHOICES, aloha_episodes, detect_env, ogbench_episodes,
-                                              planar_arm_episodes)
+from lerobot_psg.evaluation.goal_envs import (ENV_CHOICES, REPLAY_GOAL_OFFSET, aloha_episodes, detect_env,
+                                              ogbench_episodes, ogbench_replay_episodes, planar_arm_episodes,
+                                              without_images)
+from lerobot_psg.evaluation.oracles import STATE_KEYS, DemoPolicy, ExpertPolicy, StateGCIDMPolicy
 from lerobot_psg.evaluation.report import line_plot, markdown_table, write_json
 from lerobot_psg.evaluation.held_out import held_out_split, resolve_camera
 from lerobot_psg.evaluation.split import subsample_episodes
 
 logger = logging.getLogger(__name__)
 
+# The planners on the encoders' latents: what an encoder comparison runs (benchmarks/study.py reads this tuple as
+# "every planner the CLI offers", so the oracles are kept apart).
 PLANNER_CHOICES = ("gcidm", "cem")
+LATENT_PLANNERS = PLANNER_CHOICES
+SIM_PLANNERS = ("expert", "demo", "gcidm_state")  # read the simulator state (evaluation/oracles.py)
+ORACLE_CHOICES = (*SIM_PLANNERS, "random")  # the oracles and the floor, accepted by --planners too
+PROTOCOLS = ("auto", "replay", "full_task")
+REPLAY_INSTANCES = 200  # the paper's and LeWM's number of goal instances (--num_eval_episodes default under replay)
 
 
 @dataclass
@@ -46,16 +65,26 @@ class PlanConfig:
     epochs: str = "5,10,25,100"
     data_fractions: str = "1.0,0.25"  # fractions of the training episodes
     seeds: str = "0,1,2"  # planner seeds (mean +- std over them)
-    planners: str = "gcidm"  # comma-separated: gcidm (trained GC-IDM), cem (CEM over the checkpoint's predictor)
+    # comma-separated: gcidm (trained GC-IDM), cem (CEM over the checkpoint's predictor); the oracles expert
+    # (OGBench's scripted expert), demo (the demonstration's actions), gcidm_state (GC-IDM on the simulator state);
+    # random (the floor, run with every other planner anyway)
+    planners: str = "gcidm"
     chunk: int = 5  # GC-IDM: actions predicted per planner call
     # GC-IDM and the random floor: actions run before re-planning; None: the whole chunk (CEM: --cem.receding_horizon)
     execute: int | None = None
     planner: PlannerTraining = field(default_factory=PlannerTraining)
     cem: CEMSettings = field(default_factory=CEMSettings)  # CEM's own options (--cem.samples=..., see cem.py)
-    num_eval_episodes: int = 50
-    max_steps: int = 200  # env steps per goal-reaching episode
+    # ogbench_cube: replay (LeWM's / the paper's: start and goal from a held-out demonstration, goal_offset steps
+    # apart) or full_task (a whole OGBench task from a random arm pose); auto: replay on ogbench_cube and planar_arm,
+    # full_task on the ALOHA envs (the only protocol they have)
+    protocol: str = "auto"
+    num_eval_episodes: int | None = None  # goal instances; None: 200 under replay on ogbench_cube, else 50
+    max_steps: int | None = None  # env steps per goal-reaching episode; None: 2 x goal_offset under replay, else 200
     eval_seed_start: int = 1000  # sim envs: eval seeds, disjoint from the demo seeds (0..999)
-    goal_offset: int | None = None  # planar_arm: goal frames after the start (None: the episode's last frame)
+    # goal frames after the start. None: 25 under replay on ogbench_cube (LeWM's goal_offset_steps), the episode's
+    # last frame on planar_arm
+    goal_offset: int | None = None
+    min_cube_move: float = 0.0  # ogbench_cube replay: only instances whose cube moves at least this far (m)
     tolerance: float = 0.1  # planar_arm: success when every joint is within this many rad of the goal
     min_goal_distance: float = 0.5  # planar_arm: only start/goal pairs at least this far apart (rad)
     test_fraction: float = 0.2  # held-out episodes (offline MSE; planar_arm start/goal pairs)
@@ -67,9 +96,50 @@ class PlanConfig:
     timm_image_size: int = 224
 
 
+def resolve_protocol(cfg: PlanConfig, env: str) -> PlanConfig:
+    """cfg with the protocol and its defaults filled in (goal offset, budget, number of instances)."""
+    if cfg.protocol not in PROTOCOLS:
+        raise ValueError(f"--protocol={cfg.protocol!r}: choose one of {', '.join(PROTOCOLS)}")
+    protocol = cfg.protocol
+    if env == "none":
+        protocol = "none"
+    elif protocol == "auto":
+        protocol = "full_task" if env.startswith("aloha_") else "replay"
+    elif protocol == "replay" and env.startswith("aloha_"):
+        raise ValueError(f"--protocol=replay needs the recorded simulator state, which the {env} recordings do not "
+                         "have; use --protocol=full_task (or auto) there")
+    elif protocol == "full_task" and env == "planar_arm":
+        raise ValueError("planar_arm has no task of its own: its start and goal come from held-out episodes "
+                         "(--protocol=replay, or auto)")
+    og_replay = env == "ogbench_cube" and protocol == "replay"
+    goal_offset = cfg.goal_offset if cfg.goal_offset is not None or not og_replay else REPLAY_GOAL_OFFSET
+    max_steps = cfg.max_steps if cfg.max_steps is not None else (2 * goal_offset if og_replay else 200)
+    n = cfg.num_eval_episodes if cfg.num_eval_episodes is not None else (REPLAY_INSTANCES if og_replay else 50)
+    if max_steps < 1 or n < 1:
+        raise ValueError(f"--max_steps={max_steps} and --num_eval_episodes={n} must be at least 1")
+    return replace(cfg, protocol=protocol, goal_offset=goal_offset, max_steps=max_steps, num_eval_episodes=n)
+
+
+def check_planners(planners: list[str], env: str, protocol: str) -> None:
+    sim = [p for p in planners if p in SIM_PLANNERS]
+    if sim and env != "ogbench_cube":
+        raise ValueError(f"--planners={','.join(sim)} read the simulator state, which only --env=ogbench_cube "
+                         f"gives here (env is {env}); drop them from --planners")
+    replay_only = [p for p in sim if p != "expert"]
+    if replay_only and protocol != "replay":
+        raise ValueError(f"--planners={','.join(replay_only)} need a recorded goal state (--protocol=replay); "
+                         "under --protocol=full_task only expert and the latent planners run")
+
+
 def goal_episodes(cfg: PlanConfig, env: str, table, test_ids) -> list:
     hw = table.features[table.camera_key]["shape"][:2]
-    if env == "planar_arm":
+    if env == "ogbench_cube" and cfg.protocol == "replay":
+        from lerobot_psg.recording_meta import read_recording_meta
+
+        gen = ogbench_replay_episodes(table, test_ids, cfg.num_eval_episodes, cfg.goal_offset, cfg.split_seed,
+                                      cfg.min_cube_move,
+                                      read_recording_meta(table.root).get("cheap_shading", True) is not False)
+    elif env == "planar_arm":
         gen = planar_arm_episodes(table, test_ids, cfg.num_eval_episodes, cfg.goal_offset, cfg.tolerance,
                                   cfg.split_seed, cfg.min_goal_distance)
     elif env.startswith("aloha_"):
@@ -88,10 +158,11 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
 
 def parse_planners(value: str) -> list[str]:
     planners = list(dict.fromkeys(split_list(value)))
-    unknown = [p for p in planners if p not in PLANNER_CHOICES]
+    unknown = [p for p in planners if p not in PLANNER_CHOICES + ORACLE_CHOICES]
     if not planners or unknown:
-        raise ValueError(f"--planners={value!r}: choose one or more of {', '.join(PLANNER_CHOICES)}, comma-separated "
-                         "(e.g. --planners=gcidm,cem)")
+        raise ValueError(f"--planners={value!r}: choose one or more of "
+                         f"{', '.join(PLANNER_CHOICES + ORACLE_CHOICES)}, comma-separated "
+                         "(e.g. --planners=gcidm,cem, or --planners=expert,random for the oracles alone)")
     return planners
 
 
@@ -160,8 +231,13 @@ def plan(cfg: PlanConfig) -> dict:
     if "cem" in planners and env == "none":
         raise ValueError("CEM has no offline metric, it is scored closed loop only: pass --env=<one of "
                          f"{', '.join(c for c in ENV_CHOICES if c != 'none')}> or drop cem from --planners")
-    encoders = build_encoders(split_list(cfg.encoders), device=cfg.device, timm_image_size=cfg.timm_image_size,
-                              seed=cfg.split_seed)
+    cfg = resolve_protocol(cfg, env)
+    check_planners(planners, env, cfg.protocol)
+    # The compared encoders also choose the test episodes (the leak guard), so they are built whenever given; the
+    # oracles alone need none.
+    latent = any(p in LATENT_PLANNERS for p in planners)
+    encoders = (build_encoders(split_list(cfg.encoders), device=cfg.device, timm_image_size=cfg.timm_image_size,
+                               seed=cfg.split_seed) if latent or split_list(cfg.encoders) else [])
     table = resolve_camera(table, encoders, cfg.dataset.camera_key)
     split = held_out_split(encoders, table, cfg.dataset.repo_id, cfg.test_fraction, cfg.split_seed,
                            cfg.allow_trained_episodes)
@@ -173,20 +249,33 @@ def plan(cfg: PlanConfig) -> dict:
     actions = normalize(raw_actions, mean, std)
     if "cem" in planners:
         check_cem_encoders(encoders, actions.shape[1])
-    latents = embed_all(encoders, iterate_images(table, cfg.dataset.repo_id, batch_size=cfg.batch_size), len(table),
-                        cfg.device)
+    latents = (embed_all(encoders, iterate_images(table, cfg.dataset.repo_id, batch_size=cfg.batch_size),
+                         len(table), cfg.device) if latent else {})
     episodes = goal_episodes(cfg, env, table, test_ids) if env != "none" else []
 
     results: dict = {"random_policy": {}, "encoders": {}}
-    if episodes:
-        rates, times = [], []
-        for s in seeds:
-            rp = RandomPolicy(mean, std, raw_actions.min(0), raw_actions.max(0), cfg.chunk, seed=s)
-            rate, ms, _ = timed_success_rate(rp, episodes, cfg.max_steps, cfg.execute)
-            rates.append(rate)
-            times.append(ms)
-        results["random_policy"] = {"success": rates, "mean": float(np.mean(rates)), "std": float(np.std(rates)),
-                                    "ms_per_step": times}
+    with without_images(episodes):  # the floor and the oracles never look at the image
+        if episodes:
+            rates, times = [], []
+            for s in seeds:
+                rp = RandomPolicy(mean, std, raw_actions.min(0), raw_actions.max(0), cfg.chunk, seed=s)
+                rate, ms, _ = timed_success_rate(rp, episodes, cfg.max_steps, cfg.execute)
+                rates.append(rate)
+                times.append(ms)
+            results["random_policy"] = {"success": rates, "mean": float(np.mean(rates)),
+                                        "std": float(np.std(rates)), "ms_per_step": times}
+        if "expert" in planners:
+            results["expert"] = oracle_results(lambda s: ExpertPolicy(seed=s), episodes, cfg.max_steps, seeds)
+        if "demo" in planners:  # deterministic: one run
+            results["demo"] = oracle_results(lambda s: DemoPolicy(), episodes, cfg.max_steps, seeds[:1])
+        if "gcidm_state" in planners:
+            states = np.concatenate([table.column(k) for k in STATE_KEYS], axis=1)
+            truth = SimpleNamespace(label="true_state")
+            results["gcidm_state"] = gcidm_results(
+                cfg, [truth], {truth.label: states}, actions, table.episode, train_ids, test_ids, episodes, mean,
+                std, epochs, fractions, seeds,
+                make_policy=lambda enc, planner: StateGCIDMPolicy(planner, states, mean, std, cfg.chunk, cfg.device)
+            )[truth.label]
     if "gcidm" in planners:
         results["encoders"] = gcidm_results(cfg, encoders, latents, actions, table.episode, train_ids, test_ids,
                                             episodes, mean, std, epochs, fractions, seeds)
@@ -194,13 +283,16 @@ def plan(cfg: PlanConfig) -> dict:
         results["cem"] = cem_results(cfg, encoders, episodes, actions, mean, std, seeds)
 
     out = Path(cfg.output_dir)
+    facts = protocol_facts(cfg, env, episodes)
     write_json(out / "plan.json", {
         "config": {**vars(cfg), "dataset": vars(cfg.dataset), "planner": vars(cfg.planner), "cem": vars(cfg.cem)},
-        "env": env, "planners": planners, "encoders": {e.label: e.spec for e in encoders},
+        "env": env, "protocol": facts, "planners": planners,
+        "encoders": {e.label: e.spec for e in encoders},
         "split": {"train_episodes": train_ids.tolist(), "test_episodes": test_ids.tolist(),
                   "leak_check": split.leak_check}, "camera": table.camera_key,
-        "goal_instances": [ep.name for ep in episodes], "results": results})
-    md = render_markdown(results, env, epochs, fractions, seeds, len(episodes), cfg, planners)
+        "goal_instances": [ep.name for ep in episodes], "instances": [ep.meta for ep in episodes],
+        "results": results})
+    md = render_markdown(results, env, epochs, fractions, seeds, len(episodes), cfg, planners, facts)
     (out / "plan.md").write_text(md)
     written = [out / "plan.json", out / "plan.md"]
     if "gcidm" in planners:
@@ -211,9 +303,36 @@ def plan(cfg: PlanConfig) -> dict:
     return results
 
 
+def protocol_facts(cfg: PlanConfig, env: str, episodes) -> dict:
+    facts = {"name": cfg.protocol, "max_steps": cfg.max_steps, "instances": len(episodes)}
+    if env == "ogbench_cube" and cfg.protocol == "replay":
+        trivial = sum(bool(ep.meta.get("solved_at_start")) for ep in episodes)
+        facts.update(goal_offset=cfg.goal_offset, min_cube_move=cfg.min_cube_move, solved_at_start=trivial,
+                     solved_at_start_fraction=trivial / max(len(episodes), 1),
+                     success="every cube within 0.04 m of the goal frame's cube position (OGBench's criterion)")
+    return facts
+
+
+def oracle_results(make_policy, episodes, max_steps: int, seeds: list[int]) -> dict:
+    """Success and ms per env step of an oracle, per seed, with every run's outcome (which instances it missed)."""
+    cell: dict = {"success": [], "ms_per_step": [], "runs": []}
+    for s in seeds:
+        rate, ms, runs = timed_success_rate(make_policy(s), tqdm(episodes, desc="oracle goal episodes",
+                                                                 unit="episode"), max_steps)
+        cell["success"].append(rate)
+        cell["ms_per_step"].append(ms)
+        cell["runs"].append(runs)
+    cell["mean"], cell["std"] = _mean_std(cell["success"])
+    return cell
+
+
 def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_ids, test_ids, episodes, mean, std,
-                  epochs, fractions, seeds) -> dict:
-    """Per encoder, data fraction and epoch count: success, planning ms per env step and offline MSE per seed."""
+                  epochs, fractions, seeds, make_policy=None) -> dict:
+    """Per encoder, data fraction and epoch count: success, planning ms per env step and offline MSE per seed.
+    `make_policy(encoder, planner)`: the closed-loop policy (default: the planner on the encoder's latents)."""
+    if make_policy is None:
+        def make_policy(enc, planner):
+            return GCIDMPolicy(enc, planner, mean, std, cfg.chunk, cfg.device)
     results: dict = {}
     runs = len(encoders) * len(fractions) * len(seeds)  # planners trained, each up to max(epochs)
     bar = tqdm(total=runs * max(epochs), desc="training planners", unit="epoch")
@@ -234,7 +353,7 @@ def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_id
                         offline_action_mse(planner, data, test_ids, cfg.split_seed, cfg.planner.max_goal_offset,
                                            cfg.device))
                     if episodes:
-                        policy = GCIDMPolicy(enc, planner, mean, std, cfg.chunk, cfg.device)
+                        policy = make_policy(enc, planner)
                         rate, ms, _ = timed_success_rate(policy, _counted(episodes, goals), cfg.max_steps,
                                                          cfg.execute)
                         cell[str(e)]["success"].append(rate)
@@ -250,12 +369,14 @@ def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_id
     return results
 
 
-def render_markdown(results, env, epochs, fractions, seeds, n_goals, cfg, planners=("gcidm",)) -> str:
+def render_markdown(results, env, epochs, fractions, seeds, n_goals, cfg, planners=("gcidm",),
+                    protocol: dict | None = None) -> str:
     only_gcidm = list(planners) == ["gcidm"]  # the report as it was before CEM, unchanged
     prefix = "" if only_gcidm else "GC-IDM "
     parts = [f"# {'GC-IDM planning' if only_gcidm else 'Planning'} on frozen latents\n\n"
              f"Dataset `{cfg.dataset.repo_id}`, env `{env}`, "
-             f"{n_goals} goal instances, planner seeds {seeds}, chunk {cfg.chunk}, max {cfg.max_steps} env steps."]
+             f"{n_goals} goal instances, planner seeds {seeds}, chunk {cfg.chunk}, max {cfg.max_steps} env steps."
+             + protocol_line(env, cfg, protocol or {})]
     rnd = results["random_policy"]
     for metric, title, scale in (("success", "Success rate (%)", 100.0), ("offline_mse", "Held-out action MSE "
                                  "(normalized units, hindsight goals)", 1.0)):
@@ -269,13 +390,60 @@ def render_markdown(results, env, epochs, fractions, seeds, n_goals, cfg, planne
                                        if metric == "success" else
                                        f"{cells[str(e)][metric + '_mean']:.3f}±{cells[str(e)][metric + '_std']:.3f}"
                                        for e in epochs])
+            if "gcidm_state" in results:  # the same planner on the simulator state: its ceiling
+                cells = results["gcidm_state"][str(frac)]
+                rows.append(["true state (ceiling)"] + [
+                    _pm(cells[str(e)][metric + "_mean"], cells[str(e)][metric + "_std"], scale, 1)
+                    if metric == "success" else _pm(cells[str(e)][metric + "_mean"], cells[str(e)][metric + "_std"],
+                                                    digits=3) for e in epochs])
             if metric == "success" and rnd:
                 rows.append(["random policy"] + [f"{100 * rnd['mean']:.1f}±{100 * rnd['std']:.1f}"] * len(epochs))
             parts.append(f"**{prefix}{title}, {100 * frac:g}% of the training episodes** (mean ± std over seeds)\n\n"
                          + markdown_table(["Epochs", *map(str, epochs)], rows))
     if "cem" in planners:
         parts.append(planners_side_by_side(results, epochs, fractions, seeds, cfg, planners))
+    if any(p in SIM_PLANNERS for p in planners):
+        parts.append(oracles_table(results, epochs, fractions, seeds, cfg))
     return "\n\n".join(parts) + "\n"
+
+
+def protocol_line(env: str, cfg, facts: dict) -> str:
+    if env != "ogbench_cube":
+        return ""
+    if cfg.protocol == "full_task":
+        return (" Protocol `full_task`: a whole OGBench task (ids 1-5) from a random arm pose, goal = the task's goal "
+                "rendering, success = OGBench's criterion.")
+    trivial = (f" {facts['solved_at_start']} of the {facts['instances']} instances are solved at the start (the cube "
+               "moves less than 0.04 m from start to goal)." if "solved_at_start" in facts else "")
+    return (f" Protocol `replay` (LeWM's): start = the recorded state of a held-out demonstration's frame t, goal = "
+            f"its frame t + {cfg.goal_offset}, success = every cube within 0.04 m of the goal frame's cube position."
+            + trivial)
+
+
+def oracles_table(results, epochs, fractions, seeds, cfg) -> str:
+    """The oracles beside the floor, on the same instances: what the harness allows and what the true state gives."""
+    rows = []
+    if "expert" in results:
+        r = results["expert"]
+        rows.append(["scripted expert", _pm(r["mean"], r["std"], 100.0), _pm(*_mean_std(r["ms_per_step"]), digits=2),
+                     "OGBench's CubeMarkovOracle given the goal cube pose (privileged state)"])
+    if "demo" in results:
+        r = results["demo"]
+        rows.append(["demonstration's actions", _pm(r["mean"], r["std"], 100.0),
+                     _pm(*_mean_std(r["ms_per_step"]), digits=2), "the recorded actions from start to goal, open loop"])
+    if "gcidm_state" in results:
+        e, frac = str(max(epochs)), str(max(fractions))
+        g = results["gcidm_state"][frac][e]
+        rows.append(["GC-IDM on true state", _pm(g["success_mean"], g["success_std"], 100.0),
+                     _pm(g["ms_per_step_mean"], g["ms_per_step_std"], digits=2),
+                     f"sim.qpos + sim.qvel in place of a latent; {e} epochs on {100 * float(frac):g}% of the "
+                     "training episodes"])
+    rnd = results["random_policy"]
+    if rnd:
+        rows.append(["random policy", _pm(rnd["mean"], rnd["std"], 100.0), _pm(*_mean_std(rnd["ms_per_step"]),
+                                                                                digits=2), "the floor"])
+    return (f"**Oracles and floor on the same instances** (success rate %, mean ± std over seeds {seeds}; wall time "
+            "per env step in ms)\n\n" + markdown_table(["Policy", "Success (%)", "ms / env step", "What"], rows))
 
 
 def _pm(mean, std, scale: float = 1.0, digits: int = 1) -> str:

@@ -25,6 +25,16 @@ OGBENCH_JOINTS = [
     "wrist_3",
 ]
 OGBENCH_CAMERAS = ("front",)  # OGBench's own pixel camera ("front_pixels")
+# MuJoCo's full state of visual-cube-single (UR5e 6 joints, Robotiq 2F-85 8 joints, the cube's free joint), recorded
+# beside every frame as sim.qpos / sim.qvel so that an evaluation can set the env to that frame (no policy input:
+# LeRobot maps only observation.* keys to policy features).
+_ROBOTIQ_JOINTS = [f"{side}_{j}" for side in ("right", "left") for j in ("driver", "coupler", "spring_link",
+                                                                        "follower")]
+OGBENCH_QPOS_NAMES = ([f"{j}_pos" for j in OGBENCH_JOINTS] + [f"{j}_pos" for j in _ROBOTIQ_JOINTS]
+                      + [f"cube_{a}" for a in "xyz"] + [f"cube_q{a}" for a in "wxyz"])
+OGBENCH_QVEL_NAMES = ([f"{j}_vel" for j in OGBENCH_JOINTS] + [f"{j}_vel" for j in _ROBOTIQ_JOINTS]
+                      + [f"cube_v{a}" for a in "xyz"] + [f"cube_w{a}" for a in "xyz"])
+SIM_STATE_FEATURES = {"sim.qpos": OGBENCH_QPOS_NAMES, "sim.qvel": OGBENCH_QVEL_NAMES}
 # The Robotiq two-finger gripper looks the same after half a turn about its axis, so an image fixes its yaw only
 # modulo pi: the orientation an image can show is (cos 2 yaw, sin 2 yaw) (docs/results.md, the study's reading).
 OGBENCH_GRIPPER_YAW_SYMMETRY = 2
@@ -242,6 +252,9 @@ def dataset_features(env: str, image_hw: tuple[int, int], cameras: tuple[str, ..
     if env_state and spec.env_state_names:
         feats[ENV_STATE_KEY] = {"dtype": "float32", "shape": (len(spec.env_state_names),),
                                 "names": spec.env_state_names}
+    if spec.family == "ogbench":  # the simulator state, to reset the env to any recorded frame
+        for key, names in SIM_STATE_FEATURES.items():
+            feats[key] = {"dtype": "float32", "shape": (len(names),), "names": names}
     feats["action"] = {"dtype": "float32", "shape": (len(spec.action_names),), "names": spec.action_names}
     return feats
 

@@ -5,6 +5,10 @@
 - :func:`record_episode` ``mode="task"``: single-task goal reaching on the five evaluation tasks (task id
   ``1 + seed % 5``), the plan oracle given the task's goal, stopped shortly after success.
 - :class:`OGBenchCubeGoalEnv`: the gym env behind ``--env.type=ogbench_cube`` (goal-conditioned evaluation).
+- Every recorded frame also stores the full simulator state (``sim.qpos``, ``sim.qvel``: MuJoCo's qpos and qvel of
+  the arm, gripper and cube), so that :func:`set_sim_state` can put the env back at any recorded frame (the
+  planning evaluation's replay protocol, lerobot_psg/evaluation/goal_envs.py). No policy reads them (LeRobot maps only
+  ``observation.*`` keys to policy inputs).
 
 Cheap shading (no shadows, no MSAA) is applied after the first (warm-up) reset, before anything is recorded.
 """
@@ -63,14 +67,72 @@ def proprio(info: dict) -> dict[str, np.ndarray]:
     }
 
 
+def sim_state(info: dict) -> dict[str, np.ndarray]:
+    """The frame's full simulator state, for set_sim_state (not a policy input)."""
+    return {"sim.qpos": info["qpos"].astype(np.float32), "sim.qvel": info["qvel"].astype(np.float32)}
+
+
 def _task_target_info(env, info: dict) -> dict:
     """Task mode lacks the privileged target keys the oracle reads; add them from the task's goal."""
+    return with_target(info, env.cur_task_info["goal_xyzs"][0], 0.0)
+
+
+def with_target(info: dict, target_pos, target_yaw: float) -> dict:
+    """`info` with the privileged target keys OGBench's oracles read (target cube 0 at `target_pos`, `target_yaw`)."""
     info = dict(info)
     info["privileged/target_task"] = "cube"
     info["privileged/target_block"] = 0
-    info["privileged/target_block_pos"] = np.asarray(env.cur_task_info["goal_xyzs"][0], dtype=np.float64)
-    info["privileged/target_block_yaw"] = np.array([0.0])
+    info["privileged/target_block_pos"] = np.asarray(target_pos, dtype=np.float64)
+    info["privileged/target_block_yaw"] = np.array([float(target_yaw)])
     return info
+
+
+SUCCESS_RADIUS = 0.04  # OGBench's cube criterion (CubeEnv._compute_successes): within 4 cm of the target
+
+
+def cube_slices(env) -> tuple[slice, slice]:
+    """(position, quaternion wxyz) of cube 0 in MuJoCo's qpos vector."""
+    adr = int(env.unwrapped._model.joint("object_joint_0").qposadr[0])
+    return slice(adr, adr + 3), slice(adr + 3, adr + 7)
+
+
+def cube_yaw(quat_wxyz) -> float:
+    from ogbench.manipspace import lie
+
+    q = np.asarray(quat_wxyz, dtype=np.float64)
+    return float(lie.SO3(wxyz=q / np.linalg.norm(q)).compute_yaw_radians())
+
+
+def set_sim_state(env, qpos, qvel, target_pos=None, target_quat=None) -> None:
+    """Put the cube env at a recorded state: MuJoCo's qpos / qvel as recorded (``sim.qpos``, ``sim.qvel``), every other
+    simulator quantity reset (so the result does not depend on what ran before), and, when given, the cube's target
+    (the mocap body OGBench's success criterion measures against) at `target_pos` / `target_quat`."""
+    import mujoco
+
+    u = env.unwrapped
+    model, data = u._model, u._data
+    qpos, qvel = np.asarray(qpos, dtype=np.float64), np.asarray(qvel, dtype=np.float64)
+    if qpos.shape != (model.nq,) or qvel.shape != (model.nv,):
+        raise ValueError(f"the recorded simulator state has qpos {qpos.shape} / qvel {qvel.shape}, this cube env "
+                         f"needs ({model.nq},) / ({model.nv},): record the dataset with the same OGBench env")
+    mocap_pos, mocap_quat = data.mocap_pos.copy(), data.mocap_quat.copy()
+    mujoco.mj_resetData(model, data)
+    data.mocap_pos[:], data.mocap_quat[:] = mocap_pos, mocap_quat
+    _, quat = cube_slices(env)
+    qpos = qpos.copy()
+    qpos[quat] /= np.linalg.norm(qpos[quat])  # stored as float32
+    data.qpos[:], data.qvel[:] = qpos, qvel
+    mocap = u._cube_target_mocap_ids[0]
+    if target_pos is not None:
+        data.mocap_pos[mocap] = np.asarray(target_pos, dtype=np.float64)
+    if target_quat is not None:
+        q = np.asarray(target_quat, dtype=np.float64)
+        data.mocap_quat[mocap] = q / np.linalg.norm(q)
+    mujoco.mj_forward(model, data)
+    mujoco.mj_rnePostConstraint(model, data)  # contact forces (the gripper_contact the oracle reads), as env.step
+    u.pre_step()  # the previous-state fields compute_ob_info reads
+    u.post_step()  # the success flag, against the target just set
+    u._reset_next_step = False
 
 
 _CACHE: dict = {}
@@ -116,7 +178,8 @@ def record_episode(
             ob, info = env.set_new_target()
             agent.reset(ob, info)
         action = np.clip(agent.select_action(ob, info), -1, 1)
-        for k, v in {f"observation.images.{CAMERA}": ob, **proprio(info), "action": action.astype(np.float32)}.items():
+        for k, v in {f"observation.images.{CAMERA}": ob, **proprio(info), **sim_state(info),
+                     "action": action.astype(np.float32)}.items():
             cols.setdefault(k, []).append(v)
         ob, _, _, _, info = env.step(action)
         if mode == "task":
