@@ -134,6 +134,10 @@ def parameter_counts(checkpoint: Path) -> tuple[int, int]:
     return total, trainable
 
 
+# All that a never-trained encoder (the random-init floor) takes from the pretraining flags: its geometry.
+RANDOM_ENCODER_FLAGS = ("--policy.model_size", "--policy.frameskip", "--policy.num_frames")
+
+
 def save_random_encoder(a, seed: int, out: Path, pretrain_flags: list[str]) -> Path:
     """A psg_world_model checkpoint that was never trained (the random-init floor), laid out like lerobot-train's."""
     import torch
@@ -144,7 +148,7 @@ def save_random_encoder(a, seed: int, out: Path, pretrain_flags: list[str]) -> P
 
     torch.manual_seed(seed)
     geometry = {k.removeprefix("--policy."): v for k, v in (f.split("=", 1) for f in pretrain_flags)
-                if k in ("--policy.model_size", "--policy.frameskip", "--policy.num_frames")}
+                if k in RANDOM_ENCODER_FLAGS}
     cfg = PSGWorldModelConfig(model_size=geometry.get("model_size", "cpu"),
                               frameskip=int(geometry.get("frameskip", 5)),
                               num_frames=int(geometry.get("num_frames", 4)), device="cpu")
@@ -323,7 +327,7 @@ def pretrained_encoder(a, method: str, seed: int, preset: dict, data: list[str],
     `done.json` beside it marks it complete; an interrupted one starts over)."""
     flags = with_flags(without_privileged_state(preset["pretrain"], dataset_features(a.root)), policy__variant=method)
     if method == "random":
-        flags = [f for f in flags if f.startswith(("--policy.model_size", "--policy.frameskip", "--policy.num_frames"))]
+        flags = [f for f in flags if f.startswith(RANDOM_ENCODER_FLAGS)]
     digest = hashlib.sha256(json.dumps([flags, a.episodes, str(a.root)]).encode()).hexdigest()[:8]
     wm = a.out / "encoders" / f"{method}_s{seed}_{digest}"
     done = wm / "done.json"
