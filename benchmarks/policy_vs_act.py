@@ -65,6 +65,7 @@ from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
 from lerobot_psg.recipe import env_state_of, flag_value, override, reads_object_labels
 from lerobot_psg.recording_meta import recorded_render_flags
+from lerobot_psg.sim.features import ENV_STATE_KEY as ENV_STATE
 from lerobot_psg.stage_runner import default_sigint, exits_when_stopped, stop_child
 from lerobot_psg.staging import write_atomic
 
@@ -160,7 +161,6 @@ def save_random_encoder(a, seed: int, out: Path, pretrain_flags: list[str]) -> P
     return ckpt
 
 
-ENV_STATE = "observation.environment_state"
 
 
 def dataset_features(root: Path) -> dict:

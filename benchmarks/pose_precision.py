@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-REPO_ID = "local/aloha_transfer_cube"
-ENV_STATE = "observation.environment_state"
+from lerobot_psg.sim.features import ENV_STATE_KEY as ENV_STATE
+from policy_vs_act import REPO_ID  # (the recorded demos' repo id: one home)
 
 
 @torch.no_grad()
