@@ -72,7 +72,7 @@ from lerobot_psg.staging import write_atomic
 BIN = Path(sys.executable).parent
 REPO_ID = "local/aloha_transfer_cube"
 PRESET = REPO / "configs" / "policy" / "aloha_transfer_cube_cpu.json"
-METHODS = ("psg", "act", "lewm", "random")  # psg first: its pipeline time is ACT's budget
+METHODS = ("psg", "act", "lewm", "action_idm", "random")  # psg first: its pipeline time is ACT's budget
 SECTION = "policy_vs_act"  # its markers in docs/results.md
 
 

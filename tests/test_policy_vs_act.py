@@ -338,7 +338,9 @@ def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_pat
     from lerobot_psg.stage_runner import stopped_by_sigterm
 
     pid_file, stopped_by = tmp_path / "child.pid", tmp_path / "stopped_by"
-    child = (f"import os, time\nopen({str(pid_file)!r}, 'w').write(str(os.getpid()))\ntry:\n    time.sleep(120)\n"
+    # The pid is written inside the try: the SIGINT may come as soon as the pid is readable, and one that landed
+    # between the write and the try would end the child before its handler (a CI run once lost that race).
+    child = (f"import os, time\ntry:\n    open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n    time.sleep(120)\n"
              f"except KeyboardInterrupt:\n    open({str(stopped_by)!r}, 'w').write('SIGINT')\n")
 
     def sigterm_once_started():
