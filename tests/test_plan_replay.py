@@ -32,6 +32,19 @@ def test_replay_goals_are_k_steps_later_on_a_held_out_episode():
         replay_instances(episode, [3], goal_offset=10, num=5, seed=0)
 
 
+def test_under_replay_gcidm_trains_on_goals_no_further_than_the_eval_goal():
+    from lerobot_psg.evaluation.gcidm import PlannerTraining
+    from lerobot_psg.evaluation.plan_cli import PlanConfig, resolve_protocol
+
+    replay = resolve_protocol(PlanConfig(), "ogbench_cube")
+    assert (replay.protocol, replay.goal_offset, replay.max_steps) == ("replay", 25, 50)
+    assert replay.planner.max_goal_offset == 25
+    assert resolve_protocol(PlanConfig(goal_offset=10), "ogbench_cube").planner.max_goal_offset == 10
+    own = resolve_protocol(PlanConfig(planner=PlannerTraining(max_goal_offset=40)), "ogbench_cube")
+    assert own.planner.max_goal_offset == 40  # a bound of the user's own is kept
+    assert resolve_protocol(PlanConfig(protocol="full_task"), "ogbench_cube").planner.max_goal_offset is None
+
+
 def test_replay_refuses_a_dataset_without_the_simulator_state():
     table = SimpleNamespace(features={"observation.images.front": {}, "action": {}}, root="data/old")
     with pytest.raises(ValueError, match="sim.qpos, sim.qvel.*--protocol=full_task"):

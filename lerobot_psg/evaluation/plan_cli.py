@@ -117,7 +117,13 @@ def resolve_protocol(cfg: PlanConfig, env: str) -> PlanConfig:
     n = cfg.num_eval_episodes if cfg.num_eval_episodes is not None else (REPLAY_INSTANCES if og_replay else 50)
     if max_steps < 1 or n < 1:
         raise ValueError(f"--max_steps={max_steps} and --num_eval_episodes={n} must be at least 1")
-    return replace(cfg, protocol=protocol, goal_offset=goal_offset, max_steps=max_steps, num_eval_episodes=n)
+    planner = cfg.planner
+    if og_replay and planner.max_goal_offset is None:
+        # GC-IDM as its source trains it: hindsight goals no further ahead than the goals it is asked to reach
+        # (unbounded, most training goals of a 200-step demo lie far beyond the 25-step eval goal).
+        planner = replace(planner, max_goal_offset=goal_offset)
+    return replace(cfg, protocol=protocol, goal_offset=goal_offset, max_steps=max_steps, num_eval_episodes=n,
+                   planner=planner)
 
 
 def check_planners(planners: list[str], env: str, protocol: str) -> None:
