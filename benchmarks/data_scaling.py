@@ -2,7 +2,7 @@
 
 Each run is the real `lerobot-train --policy.type=psg_world_model` in its own child process, with the same steps,
 batch, model (tiny) and one DataLoader worker; only the dataset's size changes. The datasets are synthetic
-planar-arm image datasets (tests/synthetic_data.py, images stored in the parquet files, so the streaming reader
+planar-arm image datasets (lerobot_psg/evaluation/planar_arm_data.py, images stored in the parquet files, so the streaming reader
 decodes them without torchcodec), written once under --root and reused when present.
 
 Peak RSS is measured three ways while the run lives, polling every --poll seconds:
@@ -44,12 +44,12 @@ def make_dataset(path: Path, episodes: int, args) -> None:
     if path.exists():
         shutil.rmtree(path)  # a half-written or different dataset
     h, w = (int(x) for x in args.hw.split("x"))
-    code = ("import sys; sys.path.insert(0, sys.argv[1]); from synthetic_data import make_synthetic_dataset; "
-            "make_synthetic_dataset(sys.argv[2], num_episodes=int(sys.argv[3]), length=int(sys.argv[4]), "
-            "hw=(int(sys.argv[5]), int(sys.argv[6])), seed=int(sys.argv[3]))")
+    code = ("import sys; from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset; "
+            "make_synthetic_dataset(sys.argv[1], num_episodes=int(sys.argv[2]), length=int(sys.argv[3]), "
+            "hw=(int(sys.argv[4]), int(sys.argv[5])), seed=int(sys.argv[2]))")
     start = time.time()
-    subprocess.run([sys.executable, "-c", code, str(REPO / "tests"), str(path), str(episodes), str(args.length),
-                    str(h), str(w)], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run([sys.executable, "-c", code, str(path), str(episodes), str(args.length), str(h), str(w)],
+                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     print(f"[data] wrote {path} ({episodes} episodes x {args.length} frames) in {time.time() - start:.0f} s",
           flush=True)
 

@@ -15,7 +15,7 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 sys.path.insert(0, str(Path(__file__).parent))
 
-from synthetic_data import make_synthetic_dataset  # noqa: E402
+from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset  # noqa: E402
 
 BIN = Path(sys.executable).parent
 

@@ -81,7 +81,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 from safetensors.torch import save_file
-from synthetic_data import make_synthetic_dataset
+from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
 from torch.utils.data import default_collate
 
 from lerobot_psg.errors import CheckpointError, CheckpointNotFoundError, PSGConfigError

@@ -12,7 +12,7 @@ from lerobot_psg.evaluation.probe_cli import ProbeConfig, probe
 from lerobot_psg.evaluation.rollout_cli import RolloutConfig, rollout
 
 sys.path.insert(0, str(Path(__file__).parent))
-from synthetic_data import make_synthetic_dataset  # noqa: E402
+from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from lerobot_psg.evaluation.encoders import build_encoder, embed_all
 from lerobot_psg.evaluation.gcidm import GCIDM, PlannerData, PlannerTraining, make_planner, sample_goals, train_gcidm
 from lerobot_psg.evaluation.goal_envs import planar_arm_episodes
 from lerobot_psg.evaluation.split import split_episodes
-from synthetic_data import record_planar_arm_dataset  # tests/, on the path through conftest.py
+from lerobot_psg.evaluation.planar_arm_data import record_planar_arm_dataset
 
 def test_goals_are_later_frames_of_the_same_demonstration():
     t = np.array([0, 5, 9, 10, 18])

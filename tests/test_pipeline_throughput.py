@@ -13,7 +13,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))
 import pipeline_throughput as pt  # noqa: E402
-from synthetic_data import make_synthetic_dataset  # noqa: E402
+from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset  # noqa: E402
 
 # Two windows of a real lerobot-train log, between tqdm's carriage-return progress bars; the second step count is
 # LeRobot's format_big_number (1K), so the step must come from the line's position.

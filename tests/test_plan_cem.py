@@ -13,7 +13,7 @@ from lerobot_psg.evaluation.cem import CEMPlanner, CEMSettings
 from lerobot_psg.evaluation.closed_loop import CEMPolicy
 from lerobot_psg.world_model import SIZE_PRESETS, WorldModelConfig
 from lerobot_psg.world_model.model import WorldModel
-from synthetic_data import record_planar_arm_dataset  # tests/, on the path through conftest.py
+from lerobot_psg.evaluation.planar_arm_data import record_planar_arm_dataset
 from conftest import cli
 
 

@@ -111,7 +111,7 @@ def test_task_conditioning_through_lerobot_train(tmp_path):
     """condition_on_task via the CLI: lerobot-train reads the task list of a two-task dataset; the reloaded policy
     acts differently per task string and rejects a task it was not trained on."""
     import torch
-    from synthetic_data import make_synthetic_dataset
+    from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
 
     from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 import torch
 
-from synthetic_data import make_synthetic_dataset
+from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))

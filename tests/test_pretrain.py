@@ -242,7 +242,7 @@ def test_lerobot_windows_only_the_keys_the_world_model_reads(synthetic_dataset, 
     cameras the world model does not train on come back as single frames."""
     from lerobot.datasets import factory
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from synthetic_data import make_synthetic_dataset
+    from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
 
     from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
 

@@ -56,7 +56,7 @@ TIMING = re.compile(r" (updt_s|data_s|smp/s):\S+")
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     """2 episodes of 21 frames: 30 pretraining windows (8 batches of 4, the last of 2), 42 policy samples (11)."""
-    from synthetic_data import make_synthetic_dataset
+    from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
 
     root = tmp_path_factory.mktemp("data") / "resume_arm"
     make_synthetic_dataset(root, num_episodes=2, length=21)

@@ -7,7 +7,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from conftest import cli
-from synthetic_data import make_synthetic_dataset
+from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
 
 from lerobot_psg.pretrain.statistics import delta_q_statistics, episode_lengths, iter_episodes, read_columns
 

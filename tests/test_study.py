@@ -178,15 +178,22 @@ def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
     driver("--smoke", "--out", out)
     assert [(e["stage"], e["status"]) for e in statuses(out / 'records')] == [(s, "skipped") for s in every]
 
-    # A pretraining run stopped after its step-2 checkpoint resumes from it; the evaluations that read it were of
-    # the same recipe at the same step, so their records stand; everything else stays skipped.
+    # A pretraining run stopped after its step-2 checkpoint, with every evaluation that reads it recorded: nothing
+    # needs it, so it is not run. With one of those records gone it resumes from its checkpoint, that evaluation
+    # runs again, and the others, of the same recipe at the same step, stand; everything else stays skipped.
     ckpts = out / "pretrain" / "ogbench_cube" / "psg_s0" / "checkpoints"
     shutil.rmtree(ckpts / "000004")
     (ckpts / "last").unlink()
     (ckpts / "last").symlink_to("000002")
     driver("--smoke", "--out", out)
     rerun = {e["stage"]: e["status"] for e in statuses(out / 'records')}
+    assert rerun.pop("pretrain/ogbench_cube/psg_s0") == "not needed"
+    assert set(rerun.values()) == {"skipped"} and study.checkpoint_step(ckpts.parent) == 2
+    (out / "records" / "probe" / "ogbench_cube" / "s0.json").unlink()
+    driver("--smoke", "--out", out)
+    rerun = {e["stage"]: e["status"] for e in statuses(out / 'records')}
     assert rerun.pop("pretrain/ogbench_cube/psg_s0") == "resumed"
+    assert rerun.pop("probe/ogbench_cube/s0") == "ran"
     assert set(rerun.values()) == {"skipped"}
     assert study.checkpoint_step(ckpts.parent) == 4
 

@@ -1,8 +1,8 @@
-"""The planar 2-link arm of the test datasets (tests/synthetic_data.py) as a goal-reaching env.
+"""The planar 2-link arm of the test datasets (evaluation/planar_arm_data.py) as a goal-reaching env.
 
 It lets the closed-loop planning check run on tiny data without a physics simulator: same drawing, same servo
 dynamics (q <- q + 0.5 (target - q)), so a planner trained on the recorded frames sees the same images here.
-The test datasets, the goal-directed demos included, are drawn with this very function by tests/synthetic_data.py.
+The test datasets, the goal-directed demos included, are drawn with this very function by evaluation/planar_arm_data.py.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ tested there).
 The state is the two joint angles plus the end-effector position, actions are the next joint targets, so the
 images really carry the state (a grounded encoder can recover it) and the actions really drive the dynamics.
 `make_synthetic_dataset` writes random servo motion; `record_planar_arm_dataset` writes goal-directed demos (the
-tiny data for the planner; docs/history.md section 4 runs it from the repo root with PYTHONPATH=tests)."""
+tiny data for the planner, docs/history.md section 4)."""
 
 from __future__ import annotations
 
