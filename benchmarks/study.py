@@ -62,12 +62,20 @@ BIN = Path(sys.executable).parent
 KINDS = ("data", "pretrain", "probe", "rollout", "plan")
 EVAL_JSON = {"probe": "probes.json", "rollout": "rollout.json", "plan": "plan.json"}
 NO_VERDICT = "no verdict"
-DATASET_NAMES = {"aloha_transfer_cube": "ALOHA transfer cube", "ogbench_cube": "OGBench cube (play)"}
+DATASET_NAMES = {"aloha_transfer_cube": "ALOHA transfer cube", "ogbench_cube": "OGBench cube (play)",
+                 "ogbench_cube_task": "OGBench cube (expert task demos)"}
 
 # About 20 minutes a run on the idle 2-core machine: docs/scaling.md measured this recipe end to end at 0.38 s per
 # step with two loader workers (3000 steps: 19 min). Twice the 1500 steps of sections 7-8, because psg and lewm tied
 # on held-out probes after 1000 steps and an independent run separated them only after 2000 (measured lessons).
 CPU_PRETRAIN_STEPS = 3000
+
+# The oracle stage of the cpu and gpu presets: 100 expert task demos (120 steps each; 20 held out) and LeWM's replay
+# protocol on 200 instances, the paper's number (lerobot-psg-plan's defaults under --protocol=replay: goal 25 steps
+# ahead, a 50-step budget, OGBench's 4 cm criterion).
+ORACLE_STAGE = {"dataset": "ogbench_cube_task", "episodes": 100, "record": ["--image_size=64"],
+                "plan": ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=200", "--epochs=5,25",
+                         "--data_fractions=1.0", "--seeds=0,1,2"]}
 
 PRESETS: dict[str, dict] = {
     "cpu": {
@@ -100,6 +108,10 @@ PRESETS: dict[str, dict] = {
         "plan": ["--env=ogbench_cube", "--epochs=5,25", "--data_fractions=0.25,1.0", "--num_eval_episodes=20",
                  "--max_steps=200", "--protocol=full_task"],  # the recorded cells' protocol (LeWM's replay: next)
         "plan_seeds": [0],  # planner seeds per world-model seed; the spread reported is over world-model seeds
+        # The harness check before any latent planner: OGBench's scripted expert, the demonstrations' own actions,
+        # GC-IDM on the true simulator state and the random floor, on LeWM's replay instances drawn from expert
+        # task demos (its cube_single_expert data), held-out episodes only.
+        "oracles": ORACLE_STAGE,
         # LeWM's CEM (300 samples, 30 elites, 30 iterations) costs about 9x this per env decision on 2 cores.
         "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
         # Seconds per stage, for the dry run's estimate: pretrain is docs/scaling.md's step time; data is section 7's
@@ -139,6 +151,7 @@ PRESETS: dict[str, dict] = {
         "plan": ["--env=ogbench_cube", "--epochs=5,10,25,100", "--data_fractions=0.05,0.25,0.5,1.0",
                  "--num_eval_episodes=50", "--max_steps=200", "--protocol=full_task", "--device=cuda"],
         "plan_seeds": [0],
+        "oracles": ORACLE_STAGE,  # the same check as the cpu preset's: it reads the sim state, not the images
         "cem": [],  # LeWM's own settings (the CLI's defaults)
         "estimate_s": {"data": 900, "pretrain": 3600, "probe": 600, "rollout": 120, "plan": 3600},  # guesses
     },
@@ -171,6 +184,10 @@ PRESETS: dict[str, dict] = {
         "plan": ["--env=ogbench_cube", "--epochs=1", "--data_fractions=1.0", "--num_eval_episodes=2",
                  "--max_steps=10", "--planner.hidden=16"],
         "plan_seeds": [0],
+        "oracles": {"dataset": "ogbench_cube_task", "episodes": 4,
+                    "record": ["--image_size=32", "--episode_length=40", "--keep_failed"],
+                    "plan": ["--env=ogbench_cube", "--protocol=replay", "--goal_offset=5", "--num_eval_episodes=2",
+                             "--epochs=1", "--data_fractions=1.0", "--seeds=0", "--planner.hidden=16"]},
         "cem": ["--cem.samples=8", "--cem.elites=2", "--cem.iterations=1", "--cem.horizon=2"],
         "estimate_s": {"data": 20, "pretrain": 20, "probe": 30, "rollout": 25, "plan": 30},
     },
@@ -338,6 +355,21 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
 
     def dataset_flags(env: str) -> list[str]:
         return [f"--dataset.repo_id=local/{env}", f"--dataset.root={data[env]}"]
+
+    oracle = p.get("oracles")
+    if oracle:  # first: what the harness allows is written down before any latent planner runs
+        from lerobot_psg.evaluation.plan_cli import ORACLE_CHOICES
+
+        env = oracle["dataset"]
+        data[env] = out / "data" / env
+        stages.append(Stage(f"data/{env}", "data", env, [
+            str(BIN / "lerobot-psg-record"), f"--env={env}", f"--num_episodes={oracle['episodes']}",
+            *oracle["record"], *p["record"], "--overwrite", "--resume", f"--root={data[env]}"], data[env],
+            records=records, out=out))
+        output = out / "eval" / env / "plan_oracles"
+        stages.append(Stage(f"plan/{env}/oracles", "plan", env, [
+            str(BIN / "lerobot-psg-plan"), f"--planners={','.join(ORACLE_CHOICES)}", *dataset_flags(env),
+            *oracle["plan"], f"--output_dir={output}"], output, needs=[f"data/{env}"], records=records, out=out))
 
     def pretrain(env: str, variant: str, seed: int) -> Stage:
         output = out / "pretrain" / env / f"{variant}_s{seed}"
@@ -630,9 +662,10 @@ def select(stages: list[Stage], kinds: str | None, datasets: str | None, preset:
         chosen = [s for s in chosen if s.kind in wanted]
     if datasets:
         wanted = datasets.split(",")
-        bad = sorted(set(wanted) - set(preset["datasets"]))
+        known = [*preset["datasets"], *([preset["oracles"]["dataset"]] if preset.get("oracles") else [])]
+        bad = sorted(set(wanted) - set(known))
         if bad:
-            raise SystemExit(f"--datasets: {bad} not in this preset; choose from {', '.join(preset['datasets'])}")
+            raise SystemExit(f"--datasets: {bad} not in this preset; choose from {', '.join(known)}")
         chosen = [s for s in chosen if s.dataset in wanted]
     return chosen
 
@@ -824,10 +857,10 @@ def readout_section(p, env, runs, horizons, img_dir, rel, verdicts) -> list[str]
 
 def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
     env = p["plan_dataset"]
-    runs = [s.result() for s in stages if s.kind == "plan" and not s.id.endswith("/ablations")]
+    runs = [s.result() for s in stages if s.kind == "plan" and not s.id.endswith(("/ablations", "/oracles"))]
     runs = [r for r in runs if r]
     if not runs:
-        return ["Planning: not measured yet."]
+        return ["Planning with the encoders: not measured yet."]
     cfg = runs[0]["config"]
     epochs, fractions = cfg["epochs"].split(","), cfg["data_fractions"].split(",")
     out = []
@@ -889,6 +922,29 @@ def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
         if all(max(c["success"]) == 0 for per in cem for c in per.values() if c.get("success")):
             out += ["CEM, too, reached 0% of the goals with every world model.", ""]
     return out
+
+
+def oracle_section(p, stages) -> list[str]:
+    """The harness check: lerobot-psg-plan's own table of the oracles beside the floor, from the oracle stage's
+    record, with the protocol it ran."""
+    from types import SimpleNamespace
+
+    from lerobot_psg.evaluation.plan_cli import oracles_table, protocol_line
+
+    env = p["oracles"]["dataset"]
+    stage = next(s for s in stages if s.id == f"plan/{env}/oracles")
+    result = stage.result()
+    if not result:
+        return [f"Not measured yet (stage `{stage.id}`)."]
+    cfg = SimpleNamespace(**result["config"])
+    facts = result["protocol"]
+    epochs, fractions, seeds = (cfg.epochs.split(","), cfg.data_fractions.split(","),
+                                [int(x) for x in cfg.seeds.split(",")])
+    split = result["split"]
+    return [f"{DATASET_NAMES.get(env, env)}: {len(split['train_episodes']) + len(split['test_episodes'])} expert "
+            f"task demos, the instances drawn from the {len(split['test_episodes'])} held out; {facts['instances']} "
+            f"goal instances, at most {facts['max_steps']} env steps each." + protocol_line("ogbench_cube", cfg, facts),
+            "", oracles_table(result["results"], [int(e) for e in epochs], [float(f) for f in fractions], seeds, cfg)]
 
 
 def gcidm_stat(gcidm: list[dict], label: str, frac: str, epochs: str, metric: str) -> tuple[float, float, int]:
@@ -1063,6 +1119,8 @@ def report(a, stages: list[Stage]) -> Path:
                  *rollout_section(p, env, stages, img_dir, rel, verdicts), ""]
         if env == p["plan_dataset"]:
             body += plan_section(p, stages, img_dir, rel, verdicts)
+    if p.get("oracles"):
+        body += ["### Planning: the oracles and the floor", "", *oracle_section(p, stages), ""]
     body += ["### Ablations and the transition term", "", *ablation_section(p, stages, rel), "",
              *share_section(p, stages, a.out / "logs"), "", "### Where psg wins, ties or loses against lewm", "",
              "Per metric, psg's mean against lewm's (higher r and success, lower rollout error, are better); a tie "

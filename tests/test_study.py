@@ -41,18 +41,23 @@ def test_every_stage_is_built_in_order(preset, tmp_path):
     stages = study.build_stages(preset, tmp_path, ["gcidm"])
     kinds = [s.kind for s in stages]
     n_main = len(p["seeds"]) * len(p["datasets"])
-    assert kinds.count("data") == len(p["datasets"])
+    assert kinds.count("data") == len(p["datasets"]) + 1  # and the oracles' expert task demos
     assert kinds.count("pretrain") == n_main * len(p["encoders"]) + len(p["ablations"])
     assert kinds.count("probe") == n_main + 1 and kinds.count("rollout") == n_main + 1
-    assert kinds.count("plan") == len(p["seeds"]) + ("plan" in p["ablation_evals"])
+    assert kinds.count("plan") == 1 + len(p["seeds"]) + ("plan" in p["ablation_evals"])
     ids = [s.id for s in stages]
+    # The oracles run before any encoder is pretrained, on held-out replay instances of the expert task demos.
+    oracles = stages[ids.index("plan/ogbench_cube_task/oracles")]
+    assert ids.index(oracles.id) < kinds.index("pretrain") and oracles.needs == ["data/ogbench_cube_task"]
+    assert "--protocol=replay" in oracles.cmd and "--planners=expert,demo,gcidm_state,random" in oracles.cmd
+    assert not any(c.startswith("--encoders") for c in oracles.cmd)
     assert len(set(ids)) == len(ids)
     for i, s in enumerate(stages):  # every stage comes after the stages it reads
         assert all(ids.index(n) < i for n in s.needs), s.id
     for s in stages:
         if s.kind == "pretrain":
             assert f"--dataset.eval_split={p['eval_split']}" in s.cmd and f"--steps={p['steps']}" in s.cmd
-    plan = next(s for s in stages if s.kind == "plan")
+    plan = next(s for s in stages if s.kind == "plan" and s.checkpoints)
     assert "--env=ogbench_cube" in plan.cmd and any(c.startswith("--encoders=") and "lewm=" in c for c in plan.cmd)
 
 
@@ -166,6 +171,8 @@ def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
     assert [e["stage"] for e in first] == every and {e["status"] for e in first} == {"ran"}
     report = (out / "results.md").read_text()
     assert "<!-- study_smoke:begin -->" in report and "Where psg wins, ties or loses" in report
+    oracles = report.split("### Planning: the oracles and the floor")[1].split("###")[0]
+    assert "Protocol `replay`" in oracles and "| scripted expert |" in oracles and "| random policy |" in oracles
     # The ablation table has Table 5's state and transition probe columns, a number in each for every variant.
     table = report.split("**Ablations (Table 5)**")[1].split("\n\n")[1].splitlines()
     cols = [c.strip() for c in table[0].split("|")[1:-1]]
