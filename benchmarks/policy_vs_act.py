@@ -460,8 +460,8 @@ def report(a) -> None:
         r.setdefault("readout", None if r["method"] == "act" else preset_readout)
     groups = sorted({(r["method"], r["readout"]) for r in rows},
                     key=lambda g: (g[1] not in (None, preset_readout), METHODS.index(g[0]), str(g[1])))
-    lines = ["| method | seeds | success (mean ± std) | mean max reward | train wall time | eval wall time | "
-             "parameters (trainable) |", "|---|---|---|---|---|---|---|"]
+    lines = ["| method | seeds | success (mean ± std over seeds, n - 1) | mean max reward | train wall time | "
+             "eval wall time | parameters (trainable) |", "|---|---|---|---|---|---|---|"]
     fig, ax = plt.subplots(figsize=(1.3 * len(groups) + 1, 3))
     labels = []
     for i, (method, readout) in enumerate(groups):
@@ -473,7 +473,7 @@ def report(a) -> None:
         if other:
             name += f", head's visual input: `{readout}` only (no thumbnail)"
         labels.append(f"{method}\n{readout}" if other else method)
-        lines.append(f"| {name} | {len(rs)} | {s.mean():.2f} ± {s.std():.2f} | "
+        lines.append(f"| {name} | {len(rs)} | {s.mean():.2f} ± {s.std(ddof=1) if len(s) > 1 else 0:.2f} | "
                      f"{np.mean([r['avg_max_reward'] for r in rs]):.2f} | "
                      f"{np.mean([r['train_seconds'] for r in rs]) / 60:.0f} min | "
                      f"{np.mean([r['eval_seconds'] for r in rs]) / 60:.0f} min | "
@@ -560,8 +560,8 @@ def report_settings(a, rows: list[dict], commit: str) -> None:
 
     settings = sorted({r["setting"] for r in rows}, key=lambda s: (s != "paper", s))
     methods = [m for m in ("psg", *BASELINES) if any(r["method"] == m for r in rows)]
-    lines = ["| setting | encoder | object labels | seeds | success (mean ± std) | mean max reward | pipeline wall time "
-             "| eval wall time |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| setting | encoder | object labels | seeds | success (mean ± std over seeds, n - 1) | mean max reward "
+             "| pipeline wall time | eval wall time |", "|---|---|---|---|---|---|---|---|"]
     verdicts = []
     fig, ax = plt.subplots(figsize=(1.6 * len(settings) + 3, 3))
     width = 0.8 / max(len(methods), 1)
@@ -572,7 +572,7 @@ def report_settings(a, rows: list[dict], commit: str) -> None:
                 continue
             s = np.array([r["success_rate"] for r in rs])
             lines.append(f"| `{setting}` | {ENCODER_NAMES[method]} | {'yes' if rs[0].get('object_labels') else 'no'} "
-                         f"| {','.join(str(r['seed']) for r in rs)} | {s.mean():.2f} ± {s.std():.2f} | "
+                         f"| {','.join(str(r['seed']) for r in rs)} | {s.mean():.2f} ± {s.std(ddof=1) if len(s) > 1 else 0:.2f} | "
                          f"{np.mean([r['avg_max_reward'] for r in rs]):.2f} | "
                          f"{np.mean([r['train_seconds'] for r in rs]) / 60:.0f} min | "
                          f"{np.mean([r['eval_seconds'] for r in rs]) / 60:.0f} min |")

@@ -232,7 +232,7 @@ class Stage:
             step = checkpoint_step(self.output)
             return step is not None and step >= self.steps
         rec = self.record()
-        if rec is None or rec.get("cmd") != self.portable(self.cmd):
+        if rec is None or not self.same_command(rec.get("cmd")):
             return False  # not run, or run by another preset: stale, not done
         # A checkpoint trained to another step after this evaluation (a preset with more steps) makes it stale too;
         # one that is gone (a new machine), was trained again to the same step by the same recipe, or is being
@@ -253,6 +253,14 @@ class Stage:
     def result(self) -> dict | None:
         """An evaluation's results (its CLI's JSON), from its record."""
         return (self.record() or {}).get("result") if self.done() else None
+
+    def same_command(self, recorded: list[str] | None) -> bool:
+        """Whether a record was made by this stage's command. lerobot-psg-plan had one protocol, the whole task,
+        before it had --protocol: a plan record without the flag ran what `--protocol=full_task` runs now."""
+        now = self.portable(self.cmd)
+        if recorded is not None and self.kind == "plan" and not any(c.startswith("--protocol=") for c in recorded):
+            now = [c for c in now if c != "--protocol=full_task"]
+        return recorded == now
 
     def portable(self, cmd: list) -> list[str]:
         """`cmd` with the study's folder and the environment's bin/ named, not spelled: a record made under another
@@ -880,7 +888,8 @@ def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
                         True, verdicts)
             out += [f"**GC-IDM success rate (%) on {DATASET_NAMES.get(env, env)}, {100 * float(frac):g}% of the "
                     f"training episodes** (Table 3; mean ± std over {len(runs)} world-model seed(s), "
-                    f"{len(runs[0]['goal_instances'])} goal instances, max {cfg['max_steps']} env steps):", "",
+                    f"{len(runs[0]['goal_instances'])} goal instances, max {cfg['max_steps']} env steps, protocol "
+                    f"`{cfg.get('protocol', 'full_task')}`):", "",
                     md_table(["Planner epochs", *epochs], rows), ""]
         out += offline_mse_table(gcidm, labels, epochs, fractions, len(runs), verdicts)
         measured = [m for m, _, n in success.values() if n] + rnd

@@ -402,3 +402,15 @@ def test_a_stage_made_again_shows_its_last_runs_time_and_the_total():
     seconds, runs = study.stage_seconds(log)
     assert seconds == {"data/x": 900.0, "pretrain/y": 50.0}
     assert runs == {"data/x": [300.0, 600.0]}  # pretrain/y has not finished a run
+
+
+def test_a_plan_record_from_before_protocols_stands_for_the_full_task_protocol(tmp_path):
+    """lerobot-psg-plan ran only the whole task before it had --protocol: the committed plan records without the
+    flag are of today's --protocol=full_task command, and of no other protocol."""
+    plan = next(s for s in study.build_stages("cpu", tmp_path, ["gcidm"]) if s.id == "plan/ogbench_cube/s0")
+    now = plan.portable(plan.cmd)
+    assert "--protocol=full_task" in now
+    before = [c for c in now if c != "--protocol=full_task"]
+    assert plan.same_command(now) and plan.same_command(before)
+    assert not plan.same_command([c.replace("full_task", "replay") for c in now])
+    assert not plan.same_command([c for c in before if not c.startswith("--max_steps")])

@@ -437,13 +437,14 @@ def oracles_table(results, epochs, fractions, seeds, cfg) -> str:
         r = results["demo"]
         rows.append(["demonstration's actions", _pm(r["mean"], r["std"], 100.0),
                      _pm(*_mean_std(r["ms_per_step"]), digits=2), "the recorded actions from start to goal, open loop"])
-    if "gcidm_state" in results:
-        e, frac = str(max(epochs)), str(max(fractions))
-        g = results["gcidm_state"][frac][e]
-        rows.append(["GC-IDM on true state", _pm(g["success_mean"], g["success_std"], 100.0),
-                     _pm(g["ms_per_step_mean"], g["ms_per_step_std"], digits=2),
-                     f"sim.qpos + sim.qvel in place of a latent; {e} epochs on {100 * float(frac):g}% of the "
-                     "training episodes"])
+    if "gcidm_state" in results:  # the planner's ceiling at every planner budget the latent planners get
+        frac = str(max(fractions))
+        for e in map(str, epochs):
+            g = results["gcidm_state"][frac][e]
+            rows.append([f"GC-IDM on true state, {e} epochs", _pm(g["success_mean"], g["success_std"], 100.0),
+                         _pm(g["ms_per_step_mean"], g["ms_per_step_std"], digits=2),
+                         f"sim.qpos + sim.qvel in place of a latent; {100 * float(frac):g}% of the training "
+                         "episodes"])
     rnd = results["random_policy"]
     if rnd:
         rows.append(["random policy", _pm(rnd["mean"], rnd["std"], 100.0), _pm(*_mean_std(rnd["ms_per_step"]),
