@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
+
+from lerobot_psg.stage_runner import run_logged
 
 BIN = Path(sys.executable).parent
 
@@ -29,11 +30,7 @@ def lerobot_eval_aloha_fast(checkpoint: Path, out: Path, image_hw: tuple[int, in
            f"--env.visualization_height={h}", f"--env.visualization_width={w}",
            f"--eval.n_episodes={n_episodes}", f"--eval.batch_size={batch_size}", f"--policy.device={device}",
            f"--seed={seed}", f"--output_dir={out}", *extra]
-    log_path = out.parent / f"{out.name}.log"
-    with open(log_path, "w") as log:
-        res = subprocess.run([str(c) for c in cmd], stdout=log, stderr=subprocess.STDOUT)
-    if res.returncode != 0:
-        raise SystemExit(f"lerobot-eval failed for {checkpoint}; see {log_path}")
+    run_logged(cmd, out.parent / f"{out.name}.log")
     info = json.loads((out / "eval_info.json").read_text())
     (per_task,) = info["per_task"]
     return {"success_rate": info["overall"]["pc_success"] / 100, "avg_max_reward": info["overall"]["avg_max_reward"],

@@ -51,7 +51,6 @@ import argparse
 import hashlib
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -66,7 +65,7 @@ from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
 from lerobot_psg.recipe import env_state_of, flag_value, override, reads_object_labels
 from lerobot_psg.recording_meta import recorded_render_flags
 from lerobot_psg.sim.features import ENV_STATE_KEY as ENV_STATE
-from lerobot_psg.stage_runner import default_sigint, exits_when_stopped, stop_child
+from lerobot_psg.stage_runner import exits_when_stopped, run_logged
 from lerobot_psg.staging import write_atomic
 
 BIN = Path(sys.executable).parent
@@ -74,26 +73,6 @@ REPO_ID = "local/aloha_transfer_cube"
 PRESET = REPO / "configs" / "policy" / "aloha_transfer_cube_cpu.json"
 METHODS = ("psg", "act", "lewm", "action_idm", "random")  # psg first: its pipeline time is ACT's budget
 SECTION = "policy_vs_act"  # its markers in docs/results.md
-
-
-def run_logged(cmd: list, log: Path, timeout: float | None = None) -> float:
-    """Run a CLI with its output in `log`; returns its wall time. With `timeout`, stop it (SIGINT, then SIGKILL)
-    when the time is up and return normally: for ACT that is the budget, not a failure."""
-    t0 = time.time()
-    with open(log, "w") as f:
-        proc = subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
-                                preexec_fn=default_sigint)
-        try:
-            code = proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            stop_child(proc, grace_s=60, group=True)
-            return time.time() - t0
-        except BaseException:  # Ctrl-C (its own session does not get it) or SIGTERM: the run stops with us
-            stop_child(proc, grace_s=60, group=True)
-            raise
-    if code != 0:
-        raise SystemExit(f"{cmd[0]} failed (exit {code}); see {log}")
-    return time.time() - t0
 
 
 def with_flags(flags: list[str], **values) -> list[str]:

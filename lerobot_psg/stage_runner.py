@@ -1,7 +1,8 @@
 """Running a pipeline's stages (record, lerobot-train, lerobot-eval, ...) as subprocesses: each with its output
 teed to a log and its time kept in timings.json beside it, in the thread environment its device wants; a
 lerobot-train stage resumed from its last checkpoint; a driver stopped by Ctrl-C or SIGTERM stopping its running
-stage with it. Used by examples/aloha_transfer_cube.py and the benchmarks that drive stages (benchmarks/study.py,
+stage with it; or (run_logged) a long benchmark's run logged only, in a session of its own, with an optional
+wall-clock budget. Used by examples/aloha_transfer_cube.py and the benchmarks that drive stages (benchmarks/study.py,
 policy_vs_act.py)."""
 
 from __future__ import annotations
@@ -66,6 +67,28 @@ def default_sigint() -> None:
     background by a shell (`nohup ... &`) has SIGINT ignored, and a child inherits that, so stop_child's SIGINT would
     wait out its grace and end in SIGKILL, with no KeyboardInterrupt cleanup and, for a budgeted run, past its budget."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def run_logged(cmd: list, log: Path, timeout: float | None = None) -> float:
+    """Run a CLI with its output in `log` only (a long benchmark's run: its progress bars would flood the driver's
+    terminal); returns its wall time. It runs in a session of its own, so a budget's SIGINT reaches its whole process
+    group; with `timeout` it is stopped (SIGINT, then SIGKILL) when the time is up and this returns normally (a
+    wall-clock training budget is not a failure); Ctrl-C or SIGTERM of the driver stops it too."""
+    t0 = time.time()
+    with open(log, "w") as f:
+        proc = subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=default_sigint)
+        try:
+            code = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            stop_child(proc, grace_s=60, group=True)
+            return time.time() - t0
+        except BaseException:  # Ctrl-C (its own session does not get it) or SIGTERM: the run stops with us
+            stop_child(proc, grace_s=60, group=True)
+            raise
+    if code != 0:
+        raise SystemExit(f"{cmd[0]} failed (exit {code}); see {log}")
+    return time.time() - t0
 
 
 def stop_child(proc: subprocess.Popen, grace_s: float = 30.0, group: bool = False) -> None:
