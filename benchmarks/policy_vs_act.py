@@ -162,6 +162,13 @@ def check_demos(root: Path, methods: list[str], preset: dict, episodes: int) -> 
     info = json.loads((root / "meta" / "info.json").read_text())
     if episodes > info["total_episodes"]:
         raise SystemExit(f"--episodes={episodes} but {root} has {info['total_episodes']} episodes")
+    cameras = preset.get("record", {}).get("cameras", [])
+    missing = [c for c in cameras if f"observation.images.{c}" not in info["features"]]
+    if missing:
+        rec = preset["record"]
+        raise SystemExit(f"the preset reads camera(s) {missing}, which {root} does not have: record the demos with "
+                         f"them (lerobot-psg-record --env={preset.get('env', 'aloha_transfer_cube')} "
+                         f"--cameras={','.join(rec['cameras'])} ...) and pass that folder as --root")
     if any(m != "act" for m in methods):
         env_state = env_state_of(preset["train"])  # its deprecated spellings folded in
         if env_state == "input":

@@ -21,3 +21,9 @@ else:
     from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig  # noqa: F401
     from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig  # noqa: F401
     from lerobot_psg.sim import env_configs  # noqa: F401
+    import importlib.util
+
+    if importlib.util.find_spec("libero") is not None:  # the libero extra: LIBERO's assets offline, before any env
+        from lerobot_psg.sim.libero_offline import setup_libero_offline
+
+        setup_libero_offline(strict=False)

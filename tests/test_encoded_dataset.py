@@ -138,3 +138,27 @@ def test_encode_refuses_an_existing_output_and_an_unknown_camera(encoder_ckpt, s
     assert res.returncode == 2 and "--overwrite" in res.stderr
     res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "x", "--cameras=wrist")
     assert res.returncode == 2 and "observation.images.top" in res.stderr
+
+
+def test_a_head_on_two_encoded_cameras_reads_both_and_runs_on_their_frames(encoder_ckpt, tmp_path):
+    """The wrist-camera lever: the encoder (pretrained on one camera) encodes both, and the head trained on the
+    encoded dataset is an image policy of both cameras."""
+    from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
+    from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
+
+    make_synthetic_dataset(tmp_path / "two", num_episodes=3, length=20, extra_cameras=("side",))
+    res = encode(encoder_ckpt, tmp_path / "two", tmp_path / "enc", "--cameras=top,side")
+    assert res.returncode == 0, res.stderr[-3000:]
+    run = subprocess.run([cli("lerobot-train"), "--policy.type=psg_jepa", f"--policy.encoder_path={encoder_ckpt}",
+                          "--policy.freeze_encoder=true", "--policy.preload_encoded=true", "--policy.head_hidden_dim=32",
+                          "--policy.chunk_size=4", "--policy.n_action_steps=1", "--policy.temporal_ensemble_coeff=0.01",
+                          f"--dataset.repo_id={REPO_ID}", f"--dataset.root={tmp_path / 'enc'}", "--steps=2",
+                          "--batch_size=4", "--num_workers=0", "--policy.device=cpu", "--wandb.enable=false",
+                          "--save_freq=2", f"--output_dir={tmp_path / 'run'}"], capture_output=True, text=True,
+                         timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    policy = PSGJEPAPolicy.from_pretrained(tmp_path / "run" / "checkpoints" / "last" / "pretrained_model")
+    assert policy.config.cameras == ["observation.images.top", "observation.images.side"]
+    frames = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.images.side": torch.rand(1, 3, 24, 32),
+              "observation.state": torch.zeros(1, 2)}
+    assert policy.select_action(frames).shape == (1, 2)

@@ -162,6 +162,13 @@ def test_check_demos_and_pretraining_state_keys(demos, synthetic_dataset_no_stat
         pva.check_demos(synthetic_dataset_no_state, ["psg"], preset, episodes=2)
     pva.check_demos(synthetic_dataset_no_state, ["act"], preset, episodes=2)
     pva.check_demos(synthetic_dataset_no_state, ["psg"], {"train": ["--policy.env_state=none"]}, episodes=2)
+    # A preset whose head reads a camera the demos lack is refused with the recording that has it.
+    wrist = {"env": "aloha_transfer_cube", "record": {"cameras": ["top", "right_wrist"]},
+             "train": ["--policy.env_state=none"]}
+    with pytest.raises(SystemExit, match=r"camera\(s\) \['right_wrist'\], which .* does not have: record the demos "
+                                         r"with them \(lerobot-psg-record --env=aloha_transfer_cube "
+                                         r"--cameras=top,right_wrist"):
+        pva.check_demos(synthetic_dataset_no_state, ["psg"], wrist, episodes=2)
     # The deprecated spellings are still understood, folded as the config folds them.
     with pytest.raises(SystemExit, match=r"\(--policy.env_state=input\): a privileged input"):
         pva.check_demos(demos, ["psg"], {"train": ["--policy.use_env_state=true"]}, episodes=3)

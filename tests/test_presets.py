@@ -116,3 +116,12 @@ def test_aloha_fast_evaluates_in_the_shading_the_demos_were_recorded_in(tmp_path
     write_recording_meta(tmp_path, {"env": preset["env"], "cheap_shading": False, "render_hw": [480, 640]})
     assert example.eval_flags(preset, tmp_path)[-3:] == ["--env.cheap_shading=false", "--env.render_height=480",
                                                          "--env.render_width=640"]
+
+
+def test_the_encode_section_states_the_cameras_the_head_reads():
+    encode_args, policy_args = readout_flags({"visual_readout": "cls", "cameras": ["top", "right_wrist"]})
+    assert encode_args == ["--visual_readout=cls", "--cameras=top,right_wrist"]
+    assert policy_args == ["--policy.visual_readout=cls"]  # the head reads every camera the encoded dataset has
+    assert readout_flags({"visual_readout": "cls"}) == (["--visual_readout=cls"], ["--policy.visual_readout=cls"])
+    wrist = json.loads((PRESETS[0].parent / "aloha_transfer_cube_frozen_wrist.json").read_text())
+    assert wrist["encode"]["cameras"] == wrist["record"]["cameras"] == ["top", "right_wrist"]

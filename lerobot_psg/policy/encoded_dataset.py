@@ -57,11 +57,14 @@ def encode_table(encoder, readout: Readout, table, cameras: list[str], repo_id: 
 
 
 def readout_flags(encode: dict) -> tuple[list[str], list[str]]:
-    """A pipeline preset's "encode" section (configs/policy/*.json: {"visual_readout": ..., ["thumbnail_size": N]})
-    -> (the lerobot-psg-encode flags, the lerobot-train --policy flags that train a head on that encoding). The
-    section is the one place a preset states its readout."""
+    """A pipeline preset's "encode" section (configs/policy/*.json: {"visual_readout": ..., ["thumbnail_size": N],
+    ["cameras": [...]]}) -> (the lerobot-psg-encode flags, the lerobot-train --policy flags that train a head on that
+    encoding). The section is the one place a preset states its readout and, when the head reads more cameras than
+    the encoder was pretrained on, the cameras (the head then reads every encoded one)."""
     readout = encode["visual_readout"]
     encode_args, policy_args = [f"--visual_readout={readout}"], [f"--policy.visual_readout={readout}"]
+    if encode.get("cameras"):
+        encode_args.append(f"--cameras={','.join(encode['cameras'])}")
     if "thumbnail_size" in encode:
         encode_args.append(f"--thumbnail_size={encode['thumbnail_size']}")
         policy_args.append(f"--policy.thumbnail_size={encode['thumbnail_size']}")
