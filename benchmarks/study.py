@@ -70,12 +70,15 @@ DATASET_NAMES = {"aloha_transfer_cube": "ALOHA transfer cube", "ogbench_cube": "
 # on held-out probes after 1000 steps and an independent run separated them only after 2000 (measured lessons).
 CPU_PRETRAIN_STEPS = 3000
 
-# The oracle stage of the cpu and gpu presets: 100 expert task demos (120 steps each; 20 held out) and LeWM's replay
-# protocol on 200 instances, the paper's number (lerobot-psg-plan's defaults under --protocol=replay: goal 25 steps
-# ahead, a 50-step budget, OGBench's 4 cm criterion).
-ORACLE_STAGE = {"dataset": "ogbench_cube_task", "episodes": 100, "record": ["--image_size=64"],
-                "plan": ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=200", "--epochs=5,25",
-                         "--data_fractions=1.0", "--seeds=0,1,2"]}
+# Planning as LeWM and the paper measure it: 100 expert task demos (OGBench's scripted expert, 120 steps each; LeWM
+# trains on cube_single_expert) and LeWM's replay protocol on 200 instances, the paper's number (lerobot-psg-plan's
+# defaults under --protocol=replay: goal 25 steps ahead, a 50-step budget, OGBench's 4 cm criterion).
+REPLAY_PLAN = ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=200"]
+# The oracles, before any encoder is pretrained: on the episodes --dataset.eval_split will hold out of the
+# pretraining (--held_out_last), so on the very instances the latent planners are tested on later.
+ORACLES = {"dataset": "ogbench_cube_task",
+           "plan": [*REPLAY_PLAN, "--epochs=5,25", "--data_fractions=1.0", "--seeds=0,1,2", "--held_out_last=true",
+                    "--test_fraction=0.2"]}
 
 PRESETS: dict[str, dict] = {
     "cpu": {
@@ -85,6 +88,8 @@ PRESETS: dict[str, dict] = {
             "aloha_transfer_cube": {"episodes": 300, "record": ["--image_size=72x96", "--cameras=top", "--randomize",
                                                                 "--env_state"]},
             "ogbench_cube": {"episodes": 300, "record": ["--image_size=64"]},  # object pose always recorded
+            # planning only (no probes, no rollouts): the encoders pretrained on it, then GC-IDM and CEM on them
+            "ogbench_cube_task": {"episodes": 100, "record": ["--image_size=64"], "evals": ["plan"]},
         },
         "record": ["--num_workers=2"],
         "eval_split": 0.2,
@@ -104,14 +109,17 @@ PRESETS: dict[str, dict] = {
         "probe_fit_episodes": 60,
         "probe": ["--mlp_steps=2000"],
         "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--state_targets=auto"],
-        "plan_dataset": "ogbench_cube",
-        "plan": ["--env=ogbench_cube", "--epochs=5,25", "--data_fractions=0.25,1.0", "--num_eval_episodes=20",
-                 "--max_steps=200", "--protocol=full_task"],  # the recorded cells' protocol (LeWM's replay: next)
+        "plan": {  # per dataset: its lerobot-psg-plan flags
+            # the whole task from a random arm pose (the hard setting, on play data)
+            "ogbench_cube": ["--env=ogbench_cube", "--epochs=5,25", "--data_fractions=0.25,1.0",
+                             "--num_eval_episodes=20", "--max_steps=200", "--protocol=full_task"],
+            "ogbench_cube_task": [*REPLAY_PLAN, "--epochs=5,25", "--data_fractions=0.25,1.0"],
+        },
+        "plan_floors": ["ogbench_cube_task"],  # datasets whose planning also runs on the floors (random, pixels)
         "plan_seeds": [0],  # planner seeds per world-model seed; the spread reported is over world-model seeds
         # The harness check before any latent planner: OGBench's scripted expert, the demonstrations' own actions,
-        # GC-IDM on the true simulator state and the random floor, on LeWM's replay instances drawn from expert
-        # task demos (its cube_single_expert data), held-out episodes only.
-        "oracles": ORACLE_STAGE,
+        # GC-IDM on the true simulator state and the random floor.
+        "oracles": ORACLES,
         # LeWM's CEM (300 samples, 30 elites, 30 iterations) costs about 9x this per env decision on 2 cores.
         "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
         # Seconds per stage, for the dry run's estimate: pretrain is docs/scaling.md's step time; data is section 7's
@@ -127,6 +135,7 @@ PRESETS: dict[str, dict] = {
             "aloha_transfer_cube": {"episodes": 300, "record": ["--image_size=224", "--cameras=top", "--randomize",
                                                                 "--env_state"]},
             "ogbench_cube": {"episodes": 300, "record": ["--image_size=224"]},
+            "ogbench_cube_task": {"episodes": 100, "record": ["--image_size=224"], "evals": ["plan"]},
         },
         "record": ["--num_workers=8"],
         "eval_split": 0.2,
@@ -147,11 +156,15 @@ PRESETS: dict[str, dict] = {
         "probe_fit_episodes": None,
         "probe": ["--mlp_steps=2000", "--device=cuda"],
         "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--state_targets=auto", "--device=cuda"],
-        "plan_dataset": "ogbench_cube",
-        "plan": ["--env=ogbench_cube", "--epochs=5,10,25,100", "--data_fractions=0.05,0.25,0.5,1.0",
-                 "--num_eval_episodes=50", "--max_steps=200", "--protocol=full_task", "--device=cuda"],
-        "plan_seeds": [0],
-        "oracles": ORACLE_STAGE,  # the same check as the cpu preset's: it reads the sim state, not the images
+        "plan": {
+            "ogbench_cube": ["--env=ogbench_cube", "--epochs=5,10,25,100", "--data_fractions=0.05,0.25,0.5,1.0",
+                             "--num_eval_episodes=50", "--max_steps=200", "--protocol=full_task", "--device=cuda"],
+            "ogbench_cube_task": [*REPLAY_PLAN, "--epochs=5,25,100", "--data_fractions=0.25,0.5,1.0",
+                                  "--device=cuda"],
+        },
+        "plan_floors": ["ogbench_cube_task"],
+        "plan_seeds": [0, 1, 2],
+        "oracles": ORACLES,  # the same check as the cpu preset's: it reads the sim state, not the images
         "cem": [],  # LeWM's own settings (the CLI's defaults)
         "estimate_s": {"data": 900, "pretrain": 3600, "probe": 600, "rollout": 120, "plan": 3600},  # guesses
     },
@@ -164,6 +177,8 @@ PRESETS: dict[str, dict] = {
                                                               "--env_state", "--episode_length=40",
                                                               "--keep_failed"]},
             "ogbench_cube": {"episodes": 4, "record": ["--image_size=32", "--episode_length=40", "--keep_failed"]},
+            "ogbench_cube_task": {"episodes": 4, "record": ["--image_size=32", "--episode_length=40", "--keep_failed"],
+                                  "evals": ["plan"]},
         },
         "record": ["--num_workers=1"],
         "eval_split": 0.25,  # 1 of the 4 episodes
@@ -180,14 +195,19 @@ PRESETS: dict[str, dict] = {
         "probe_fit_episodes": None,
         "probe": ["--mlp_steps=20"],
         "rollout": ["--num_segments=8", "--horizons=1,2", "--state_targets=auto"],
-        "plan_dataset": "ogbench_cube",
-        "plan": ["--env=ogbench_cube", "--epochs=1", "--data_fractions=1.0", "--num_eval_episodes=2",
-                 "--max_steps=10", "--planner.hidden=16"],
+        "plan": {
+            "ogbench_cube": ["--env=ogbench_cube", "--epochs=1", "--data_fractions=1.0", "--num_eval_episodes=2",
+                             "--max_steps=10", "--planner.hidden=16"],
+            "ogbench_cube_task": ["--env=ogbench_cube", "--protocol=replay", "--goal_offset=5",
+                                  "--num_eval_episodes=2", "--epochs=1", "--data_fractions=1.0",
+                                  "--planner.hidden=16"],
+        },
+        "plan_floors": ["ogbench_cube_task"],
         "plan_seeds": [0],
-        "oracles": {"dataset": "ogbench_cube_task", "episodes": 4,
-                    "record": ["--image_size=32", "--episode_length=40", "--keep_failed"],
+        "oracles": {"dataset": "ogbench_cube_task",
                     "plan": ["--env=ogbench_cube", "--protocol=replay", "--goal_offset=5", "--num_eval_episodes=2",
-                             "--epochs=1", "--data_fractions=1.0", "--seeds=0", "--planner.hidden=16"]},
+                             "--epochs=1", "--data_fractions=1.0", "--seeds=0", "--planner.hidden=16",
+                             "--held_out_last=true", "--test_fraction=0.25"]},
         "cem": ["--cem.samples=8", "--cem.elites=2", "--cem.iterations=1", "--cem.horizon=2"],
         "estimate_s": {"data": 20, "pretrain": 20, "probe": 30, "rollout": 25, "plan": 30},
     },
@@ -337,6 +357,13 @@ def resolve_planners(requested: str | None) -> list[str]:
     return planners
 
 
+def dataset_evals(p: dict, env: str) -> list[str]:
+    """The evaluations a dataset of preset `p` gets, in order: its own "evals" list, else probes and rollouts, and
+    planning where the preset plans on it."""
+    default = ["probe", "rollout", *(["plan"] if env in p["plan"] else [])]
+    return p["datasets"][env].get("evals", default)
+
+
 def build_stages(preset_name: str, out: Path, planners: list[str], records: Path | None = None) -> list[Stage]:
     """Every stage of the study in the order it runs: both datasets, then per seed and dataset the pretraining runs
     and their evaluations (a sitting's evaluations are recorded as soon as the runs they read are there, so what a
@@ -369,11 +396,6 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
         from lerobot_psg.evaluation.plan_cli import ORACLE_CHOICES
 
         env = oracle["dataset"]
-        data[env] = out / "data" / env
-        stages.append(Stage(f"data/{env}", "data", env, [
-            str(BIN / "lerobot-psg-record"), f"--env={env}", f"--num_episodes={oracle['episodes']}",
-            *oracle["record"], *p["record"], "--overwrite", "--resume", f"--root={data[env]}"], data[env],
-            records=records, out=out))
         output = out / "eval" / env / "plan_oracles"
         stages.append(Stage(f"plan/{env}/oracles", "plan", env, [
             str(BIN / "lerobot-psg-plan"), f"--planners={','.join(ORACLE_CHOICES)}", *dataset_flags(env),
@@ -404,7 +426,7 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
         elif kind == "rollout":
             extra = [*p["rollout"], f"--seed={seed}"]
         elif kind == "plan":
-            extra = [*p["plan"], f"--seeds={','.join(map(str, p['plan_seeds']))}"]
+            extra = [*p["plan"][env], f"--seeds={','.join(map(str, p['plan_seeds']))}"]
             if len(plan_cli_planners()) > 1:  # a CLI from before CEM has no --planners flag (GC-IDM only)
                 extra.append(f"--planners={','.join(planners)}")
             if "cem" in planners:
@@ -420,10 +442,9 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
             runs = [pretrain(env, v, seed) for v in p["encoders"]]
             main_runs[env, seed] = runs
             stages += runs
-            stages.append(evaluation("probe", env, runs, f"s{seed}", p["floors"]))
-            stages.append(evaluation("rollout", env, runs, f"s{seed}"))
-            if env == p["plan_dataset"]:
-                stages.append(evaluation("plan", env, runs, f"s{seed}"))
+            for kind in dataset_evals(p, env):
+                floors = p["floors"] if kind == "probe" or (kind == "plan" and env in p["plan_floors"]) else []
+                stages.append(evaluation(kind, env, runs, f"s{seed}", floors))
     if p["ablations"]:
         env, seed = p["ablation_dataset"], p["seeds"][0]
         runs = [pretrain(env, v, seed) for v in p["ablations"]]
@@ -670,10 +691,9 @@ def select(stages: list[Stage], kinds: str | None, datasets: str | None, preset:
         chosen = [s for s in chosen if s.kind in wanted]
     if datasets:
         wanted = datasets.split(",")
-        known = [*preset["datasets"], *([preset["oracles"]["dataset"]] if preset.get("oracles") else [])]
-        bad = sorted(set(wanted) - set(known))
+        bad = sorted(set(wanted) - set(preset["datasets"]))
         if bad:
-            raise SystemExit(f"--datasets: {bad} not in this preset; choose from {', '.join(known)}")
+            raise SystemExit(f"--datasets: {bad} not in this preset; choose from {', '.join(preset['datasets'])}")
         chosen = [s for s in chosen if s.dataset in wanted]
     return chosen
 
@@ -863,9 +883,9 @@ def readout_section(p, env, runs, horizons, img_dir, rel, verdicts) -> list[str]
             f"![state read from the rollout, {env}]({rel(plot)})"]
 
 
-def plan_section(p, stages, img_dir, rel, verdicts) -> list[str]:
-    env = p["plan_dataset"]
-    runs = [s.result() for s in stages if s.kind == "plan" and not s.id.endswith(("/ablations", "/oracles"))]
+def plan_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
+    runs = [s.result() for s in stages if s.kind == "plan" and s.dataset == env
+            and not s.id.endswith(("/ablations", "/oracles"))]
     runs = [r for r in runs if r]
     if not runs:
         return ["Planning with the encoders: not measured yet."]
@@ -1124,10 +1144,14 @@ def report(a, stages: list[Stage]) -> Path:
     verdicts_by_env: dict[str, dict] = {}
     for env in p["datasets"]:
         verdicts = verdicts_by_env.setdefault(env, {})
-        body += [f"### {DATASET_NAMES.get(env, env)}", "", *probe_section(p, env, stages, img_dir, rel, verdicts), "",
-                 *rollout_section(p, env, stages, img_dir, rel, verdicts), ""]
-        if env == p["plan_dataset"]:
-            body += plan_section(p, stages, img_dir, rel, verdicts)
+        evals = dataset_evals(p, env)
+        body += [f"### {DATASET_NAMES.get(env, env)}", ""]
+        if "probe" in evals:
+            body += [*probe_section(p, env, stages, img_dir, rel, verdicts), ""]
+        if "rollout" in evals:
+            body += [*rollout_section(p, env, stages, img_dir, rel, verdicts), ""]
+        if "plan" in evals:
+            body += plan_section(p, env, stages, img_dir, rel, verdicts)
     if p.get("oracles"):
         body += ["### Planning: the oracles and the floor", "", *oracle_section(p, stages), ""]
     body += ["### Ablations and the transition term", "", *ablation_section(p, stages, rel), "",

@@ -138,3 +138,16 @@ def test_plan_cli_runs_the_oracles_on_replay_instances(cube_demos, tmp_path):
     assert results["encoders"]["pixels:8"]["1.0"]["1"]["success_mean"] is not None
     md = (out / "plan.md").read_text()
     assert "Protocol `replay`" in md and "| scripted expert |" in md and "| true state (ceiling) |" in md
+
+
+def test_the_oracles_alone_can_hold_out_the_episodes_eval_split_will():
+    """With no encoder to read the held-out episodes from, --held_out_last tests on the last ceil(n x fraction)
+    episodes, the ones LeRobot's --dataset.eval_split holds out of a pretraining."""
+    from lerobot_psg.evaluation.held_out import held_out_split
+
+    table = SimpleNamespace(episode_ids=lambda: np.arange(10), root="/nowhere")
+    last = held_out_split([], table, "local/x", 0.2, seed=3, last=True)
+    assert last.test.tolist() == [8, 9] and last.train.tolist() == list(range(8)) and "the last 2" in last.leak_check
+    seeded = held_out_split([], table, "local/x", 0.2, seed=3)
+    assert len(seeded.test) == 2 and "seeded" in seeded.leak_check
+    assert held_out_split([], table, "local/x", 0.25, seed=0, last=True).test.tolist() == [7, 8, 9]  # ceil(2.5)

@@ -41,10 +41,15 @@ def test_every_stage_is_built_in_order(preset, tmp_path):
     stages = study.build_stages(preset, tmp_path, ["gcidm"])
     kinds = [s.kind for s in stages]
     n_main = len(p["seeds"]) * len(p["datasets"])
-    assert kinds.count("data") == len(p["datasets"]) + 1  # and the oracles' expert task demos
+    evals = {env: study.dataset_evals(p, env) for env in p["datasets"]}
+    assert evals["ogbench_cube_task"] == ["plan"] and evals["ogbench_cube"] == ["probe", "rollout", "plan"]
+    assert kinds.count("data") == len(p["datasets"])
     assert kinds.count("pretrain") == n_main * len(p["encoders"]) + len(p["ablations"])
-    assert kinds.count("probe") == n_main + 1 and kinds.count("rollout") == n_main + 1
-    assert kinds.count("plan") == 1 + len(p["seeds"]) + ("plan" in p["ablation_evals"])
+    with_probes = sum("probe" in e for e in evals.values())
+    assert kinds.count("probe") == len(p["seeds"]) * with_probes + 1
+    assert kinds.count("rollout") == len(p["seeds"]) * with_probes + 1
+    # the oracles, one plan stage per seed on each planning dataset, and the ablations' where they plan
+    assert kinds.count("plan") == 1 + len(p["seeds"]) * len(p["plan"]) + ("plan" in p["ablation_evals"])
     ids = [s.id for s in stages]
     # The oracles run before any encoder is pretrained, on held-out replay instances of the expert task demos.
     oracles = stages[ids.index("plan/ogbench_cube_task/oracles")]
@@ -59,6 +64,12 @@ def test_every_stage_is_built_in_order(preset, tmp_path):
             assert f"--dataset.eval_split={p['eval_split']}" in s.cmd and f"--steps={p['steps']}" in s.cmd
     plan = next(s for s in stages if s.kind == "plan" and s.checkpoints)
     assert "--env=ogbench_cube" in plan.cmd and any(c.startswith("--encoders=") and "lewm=" in c for c in plan.cmd)
+    # On the expert task demos the latent planners run LeWM's replay protocol, the floors beside the encoders.
+    replay = next(s for s in stages if s.id == "plan/ogbench_cube_task/s0")
+    assert "--protocol=replay" in replay.cmd and f"--dataset.root={tmp_path / 'data' / 'ogbench_cube_task'}" in replay.cmd
+    (encoders,) = [c for c in replay.cmd if c.startswith("--encoders=")]
+    assert all(f in encoders for f in p["floors"]) and "psg=" in encoders
+    assert oracles.output != replay.output and "--held_out_last=true" in oracles.cmd
 
 
 def test_cpu_preset_is_the_documented_recipe():
@@ -66,7 +77,8 @@ def test_cpu_preset_is_the_documented_recipe():
     for f in ("--policy.model_size=cpu", "--policy.frameskip=5", "--policy.optimizer_lr=5e-4",
               "--policy.scheduler_warmup_steps=100", "--policy.sigreg_num_proj=256", "--batch_size=16"):
         assert f in p["pretrain"]
-    assert {d: v["episodes"] for d, v in p["datasets"].items()} == {"aloha_transfer_cube": 300, "ogbench_cube": 300}
+    assert {d: v["episodes"] for d, v in p["datasets"].items()} == {"aloha_transfer_cube": 300, "ogbench_cube": 300,
+                                                                    "ogbench_cube_task": 100}
     assert "--randomize" in p["datasets"]["aloha_transfer_cube"]["record"]
     gpu = study.PRESETS["gpu"]
     assert "--policy.model_size=lewm" in gpu["pretrain"] and "--batch_size=128" in gpu["pretrain"]

@@ -63,10 +63,22 @@ def _same_dataset(training_dataset: dict, root: Path, repo_id: str) -> bool:
     return training_dataset.get("repo_id") == repo_id
 
 
+def last_episodes(episode_ids, test_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """(train_ids, test_ids): the test episodes are the last ceil(n x test_fraction), as LeRobot's eval_split."""
+    ids = np.unique(np.asarray(episode_ids))
+    n_test = math.ceil(len(ids) * test_fraction)
+    if not 0 < n_test < len(ids):
+        raise ValueError(f"--test_fraction={test_fraction} leaves no train or no test episode of {len(ids)}")
+    return ids[:-n_test], ids[-n_test:]
+
+
 def held_out_split(encoders, table, repo_id: str, test_fraction: float, seed: int,
-                   allow_trained_episodes: bool = False) -> EpisodeSplit:
+                   allow_trained_episodes: bool = False, last: bool = False) -> EpisodeSplit:
     """Train / test episodes for comparing `encoders` on `table`. When some encoder was pretrained on this
-    dataset, the test episodes are exactly those that no compared encoder saw (the rest fit the probe)."""
+    dataset, the test episodes are exactly those that no compared encoder saw (the rest fit the probe). Otherwise a
+    seeded split, or with `last` the last ceil(n x test_fraction) episodes: those LeRobot's --dataset.eval_split
+    holds out of a pretraining, so a run without encoders (the planning oracles) tests on the episodes the encoders
+    pretrained that way will be tested on."""
     ids = table.episode_ids()
     seen: dict[str, np.ndarray] = {}
     unknown = []
@@ -84,8 +96,13 @@ def held_out_split(encoders, table, repo_id: str, test_fraction: float, seed: in
         logger.warning("encoder(s) %s do not say what they were trained on (no train_config.json): episodes they "
                        "saw cannot be excluded", unknown)
     if not seen or not any(len(v) for v in seen.values()):
-        train, test = split_episodes(ids, test_fraction, seed)
-        return EpisodeSplit(train, test, "no compared encoder was pretrained on this dataset: seeded episode split"
+        if last:
+            train, test = last_episodes(ids, test_fraction)
+            how = f"the last {len(test)} episodes (as --dataset.eval_split={test_fraction:g} holds them out)"
+        else:
+            train, test = split_episodes(ids, test_fraction, seed)
+            how = "seeded episode split"
+        return EpisodeSplit(train, test, f"no compared encoder was pretrained on this dataset: {how}"
                             + (f" (unknown training data: {unknown})" if unknown else ""))
     union = np.unique(np.concatenate(list(seen.values())))
     unseen = np.setdiff1d(ids, union)

@@ -89,6 +89,10 @@ class PlanConfig:
     min_goal_distance: float = 0.5  # planar_arm: only start/goal pairs at least this far apart (rad)
     test_fraction: float = 0.2  # held-out episodes (offline MSE; planar_arm start/goal pairs)
     split_seed: int = 0
+    # With no encoder pretrained on the dataset (the oracles alone): test on its last test_fraction of episodes, those
+    # --dataset.eval_split holds out of a pretraining, instead of a seeded split: the oracles then run on the very
+    # instances the encoders pretrained that way are tested on.
+    held_out_last: bool = False
     # Test on episodes an encoder was pretrained on anyway (refused by default; written into the report).
     allow_trained_episodes: bool = False
     batch_size: int = 64
@@ -246,7 +250,7 @@ def plan(cfg: PlanConfig) -> dict:
                                seed=cfg.split_seed) if latent or split_list(cfg.encoders) else [])
     table = resolve_camera(table, encoders, cfg.dataset.camera_key)
     split = held_out_split(encoders, table, cfg.dataset.repo_id, cfg.test_fraction, cfg.split_seed,
-                           cfg.allow_trained_episodes)
+                           cfg.allow_trained_episodes, last=cfg.held_out_last)
     train_ids, test_ids = split.train, split.test
     logger.info("camera %s, %d train / %d test episodes (%s)", table.camera_key, len(train_ids), len(test_ids),
                 split.leak_check)
