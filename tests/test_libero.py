@@ -162,3 +162,26 @@ def test_make_env_libero_goal_resets_and_steps_both_cameras(goal_env):
     batch = preprocess_observation(obs)  # what lerobot-eval feeds the env processor
     assert {"observation.images.image", "observation.images.image2"} <= set(batch)
     assert tuple(batch["observation.images.image"].shape) == (1, 3, IMAGE, IMAGE)
+
+
+def test_lerobot_eval_accepts_libero_goal(tmp_path):
+    """lerobot-eval --env.type=libero --env.task=libero_goal on a fresh HOME, offline: the plugin's import hook is
+    all the set-up it gets. A psg_jepa policy built from scratch (random weights); 1 episode of 2 steps."""
+    out = tmp_path / "eval"
+    env = {k: v for k, v in ENV.items() if k != "LIBERO_CONFIG_PATH"}
+    env["HOME"] = str(tmp_path)
+    proc = subprocess.run(
+        [str(BIN / "lerobot-eval"), "--env.type=libero", "--env.task=libero_goal", "--env.task_ids=[0]",
+         f"--env.observation_height={IMAGE}", f"--env.observation_width={IMAGE}", "--env.episode_length=2",
+         "--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.use_proprio=false", "--policy.device=cpu",
+         "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false", f"--output_dir={out}"],
+        env=env, capture_output=True, text=True, timeout=1200, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    info = json.loads((out / "eval_info.json").read_text())
+    [task] = info["per_task"]
+    assert (task["task_group"], task["task_id"]) == ("libero_goal", 0)
+    assert len(task["metrics"]["successes"]) == 1 and info["overall"]["n_episodes"] == 1
+    [video] = task["metrics"]["video_paths"]
+    assert Path(video).stat().st_size > 0
+    assert "Running rollout with at most 2 steps" in proc.stderr
+    assert (tmp_path / ".libero" / "config.yaml").is_file() and not (tmp_path / ".cache" / "libero").exists()

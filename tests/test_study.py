@@ -183,7 +183,7 @@ def test_smoke_study_end_to_end_then_every_stage_is_skipped(tmp_path):
     assert [e["stage"] for e in first] == every and {e["status"] for e in first} == {"ran"}
     report = (out / "results.md").read_text()
     assert "<!-- study_smoke:begin -->" in report and "Where psg wins, ties or loses" in report
-    oracles = report.split("### Planning: the oracles and the floor")[1].split("###")[0]
+    oracles = report.split("#### Planning: the oracles and the floor")[1].split("###")[0]
     assert "Protocol `replay`" in oracles and "| scripted expert |" in oracles and "| random policy |" in oracles
     # The ablation table has Table 5's state and transition probe columns, a number in each for every variant.
     table = report.split("**Ablations (Table 5)**")[1].split("\n\n")[1].splitlines()
