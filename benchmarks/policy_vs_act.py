@@ -133,10 +133,10 @@ def save_random_encoder(a, seed: int, out: Path, pretrain_flags: list[str]) -> P
     cfg = PSGWorldModelConfig(model_size=geometry.get("model_size", "cpu"),
                               frameskip=int(geometry.get("frameskip", 5)),
                               num_frames=int(geometry.get("num_frames", 4)), device="cpu")
-    policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata(REPO_ID, root=a.root))
+    policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata(REPO_ID, root=a.pretrain_root))
     ckpt = out / "checkpoints" / "000000" / "pretrained_model"
     policy.save_pretrained(ckpt)
-    (ckpt / "train_config.json").write_text(json.dumps({"dataset": {"repo_id": REPO_ID, "root": str(a.root),
+    (ckpt / "train_config.json").write_text(json.dumps({"dataset": {"repo_id": REPO_ID, "root": str(a.pretrain_root),
                                                                     "episodes": list(range(a.episodes))}}))
     return ckpt
 
@@ -312,10 +312,11 @@ def pretrained_encoder(a, method: str, seed: int, preset: dict, data: list[str],
     """The encoder a psg_jepa run reads, and the seconds its pretraining took. One pretraining per method, seed and
     pretraining flags, kept under `<out>/encoders/` and shared by every setting that pretrains the same way (a
     `done.json` beside it marks it complete; an interrupted one starts over)."""
-    flags = with_flags(without_privileged_state(preset["pretrain"], dataset_features(a.root)), policy__variant=method)
+    flags = with_flags(without_privileged_state(preset["pretrain"], dataset_features(a.pretrain_root)),
+                       policy__variant=method)
     if method == "random":
         flags = [f for f in flags if f.startswith(RANDOM_ENCODER_FLAGS)]
-    digest = hashlib.sha256(json.dumps([flags, a.episodes, str(a.root)]).encode()).hexdigest()[:8]
+    digest = hashlib.sha256(json.dumps([flags, a.episodes, str(a.pretrain_root)]).encode()).hexdigest()[:8]
     wm = a.out / "encoders" / f"{method}_s{seed}_{digest}"
     done = wm / "done.json"
     if done.is_file():
@@ -331,6 +332,7 @@ def pretrained_encoder(a, method: str, seed: int, preset: dict, data: list[str],
     if method == "random":
         encoder = save_random_encoder(a, seed, wm, flags)
     else:
+        data = [f"--dataset.root={a.pretrain_root}" if d.startswith("--dataset.root=") else d for d in data]
         run_logged([BIN / "lerobot-train", "--policy.type=psg_world_model", *data, *flags, *common,
                     f"--output_dir={wm / 'train'}"], wm / "pretrain.log")
         encoder = wm / "train" / "checkpoints" / "last" / "pretrained_model"
@@ -417,7 +419,8 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
                **ev, eval_seconds=round(time.time() - t0, 1),
                train_seconds=round(sum(res["seconds"].values()), 1), params=total, trainable_params=trainable,
                budget_min=round(res["budget_s"] / 60, 1) if "budget_s" in res else None, episodes=a.episodes,
-               eval_episodes=a.eval_episodes, **started, busy_cores_at_end=busy_cores())
+               eval_episodes=a.eval_episodes, **started, busy_cores_at_end=busy_cores(),
+               **({"pretrain_root": str(a.pretrain_root)} if a.pretrain_root != a.root else {}))
     write_atomic(result_file, json.dumps(res, indent=2))
     if a.records:
         a.records.mkdir(parents=True, exist_ok=True)
@@ -601,6 +604,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--root", type=Path, default=Path("data/tc150_lossless"))
     p.add_argument("--episodes", type=int, default=None, help="the first N demos (default: the preset's record)")
+    p.add_argument("--pretrain_root", type=Path, default=None,
+                   help="pretrain the encoders on this recording instead of --root (default: --root). An encoder "
+                        "reads one camera, so a recording of the same demos with more cameras (the wrist lever) "
+                        "shares the encoders pretrained on the one-camera recording")
     p.add_argument("--image_hw", default=None,
                    help="the eval's image size, HxW (default: the preset's record, which is the demos')")
     p.add_argument("--methods", default=",".join(METHODS))
@@ -639,6 +646,7 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
     a.root, a.out, a.records = a.root.resolve(), a.out.resolve(), a.records.resolve()
+    a.pretrain_root = (a.pretrain_root or a.root).resolve()
     check_demos(a.root, a.methods.split(","), preset, a.episodes)
     seeds = [int(s) for s in a.seeds.split(",")]
     if "act" in a.methods.split(",") and any(not finished_result(a, f"act_s{s}") for s in seeds):

@@ -328,9 +328,18 @@ def test_a_run_kept_only_in_the_records_is_finished_and_its_gone_encoder_is_pret
     commands = []
     monkeypatch.setattr(pva, "run_logged", lambda cmd, log, timeout=None: commands.append(cmd) or 5.0)
     monkeypatch.setattr(pva, "dataset_features", lambda root: {})
-    cls = SimpleNamespace(setting=None, out=out, records=records, readout="cls", episodes=3, root=tmp_path / "demos")
+    cls = SimpleNamespace(setting=None, out=out, records=records, readout="cls", episodes=3, root=tmp_path / "demos",
+                          pretrain_root=tmp_path / "demos")
     pva.run_psg_jepa(cls, "psg", 0, out / "psg_cls_s0", json.loads(pva.PRESET.read_text()))
     assert [Path(str(c[0])).name for c in commands] == ["lerobot-train", "lerobot-psg-encode", "lerobot-train"]
+
+    # --pretrain_root: the encoder pretrains on that recording, the head encodes and trains on --root's.
+    commands.clear()
+    two = SimpleNamespace(**{**vars(cls), "root": tmp_path / "demos_two_cameras", "readout": None, "setting": "x"})
+    pva.run_psg_jepa(two, "psg", 1, out / "psg_x_s1", json.loads(pva.PRESET.read_text()))
+    roots = [[c for c in map(str, cmd) if c.startswith("--dataset.root=")] for cmd in commands]
+    assert roots == [[f"--dataset.root={tmp_path / 'demos'}"], [f"--dataset.root={tmp_path / 'demos_two_cameras'}"],
+                     [f"--dataset.root={out / 'psg_x_s1' / 'data_encoded'}"]]
 
 
 def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_path):
