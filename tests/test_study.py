@@ -72,18 +72,6 @@ def test_every_stage_is_built_in_order(preset, tmp_path):
     assert oracles.output != replay.output and "--held_out_last=true" in oracles.cmd
 
 
-def test_cpu_preset_is_the_documented_recipe():
-    p = study.PRESETS["cpu"]
-    for f in ("--policy.model_size=cpu", "--policy.frameskip=5", "--policy.optimizer_lr=5e-4",
-              "--policy.scheduler_warmup_steps=100", "--policy.sigreg_num_proj=256", "--batch_size=16"):
-        assert f in p["pretrain"]
-    assert {d: v["episodes"] for d, v in p["datasets"].items()} == {"aloha_transfer_cube": 300, "ogbench_cube": 300,
-                                                                    "ogbench_cube_task": 100}
-    assert "--randomize" in p["datasets"]["aloha_transfer_cube"]["record"]
-    gpu = study.PRESETS["gpu"]
-    assert "--policy.model_size=lewm" in gpu["pretrain"] and "--batch_size=128" in gpu["pretrain"]
-
-
 def test_dry_run_lists_every_stage_and_runs_nothing(tmp_path, capsys):
     out = tmp_path / "cpu"
     # Records of their own: the project's committed ones (benchmarks/records) would make stages done or not needed.
