@@ -76,7 +76,7 @@ CPU_PRETRAIN_STEPS = 3000
 # defaults under --protocol=replay: goal 25 steps ahead, a 50-step budget, OGBench's 4 cm criterion).
 REPLAY_PLAN = ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=200"]
 # The oracles, before any encoder is pretrained: on the episodes --dataset.eval_split will hold out of the
-# pretraining (--held_out_last), so on the very instances the latent planners are tested on later.
+# pretraining (--held_out_last; per task, as LeRobot splits), so on the instances the latent planners are tested on.
 ORACLES = {"dataset": "ogbench_cube_task",
            "plan": [*REPLAY_PLAN, "--epochs=5,25", "--data_fractions=1.0", "--seeds=0,1,2", "--held_out_last=true",
                     "--test_fraction=0.2"]}
@@ -178,8 +178,9 @@ PRESETS: dict[str, dict] = {
                                                               "--env_state", "--episode_length=40",
                                                               "--keep_failed"]},
             "ogbench_cube": {"episodes": 4, "record": ["--image_size=32", "--episode_length=40", "--keep_failed"]},
-            "ogbench_cube_task": {"episodes": 4, "record": ["--image_size=32", "--episode_length=40", "--keep_failed"],
-                                  "evals": ["plan"]},
+            # two episodes of each of its 5 tasks: LeRobot's eval_split holds out per task
+            "ogbench_cube_task": {"episodes": 10, "record": ["--image_size=32", "--episode_length=40",
+                                                             "--keep_failed"], "evals": ["plan"]},
         },
         "record": ["--num_workers=1"],
         "eval_split": 0.25,  # 1 of the 4 episodes

@@ -140,14 +140,21 @@ def test_plan_cli_runs_the_oracles_on_replay_instances(cube_demos, tmp_path):
     assert "Protocol `replay`" in md and "| scripted expert |" in md and "| true state (ceiling) |" in md
 
 
-def test_the_oracles_alone_can_hold_out_the_episodes_eval_split_will():
-    """With no encoder to read the held-out episodes from, --held_out_last tests on the last ceil(n x fraction)
-    episodes, the ones LeRobot's --dataset.eval_split holds out of a pretraining."""
-    from lerobot_psg.evaluation.held_out import held_out_split
+def test_the_oracles_alone_can_hold_out_the_episodes_eval_split_will(monkeypatch):
+    """With no encoder to read the held-out episodes from, --held_out_last tests on the episodes LeRobot's
+    --dataset.eval_split holds out: per task, the last ceil(n_task x fraction)."""
+    from lerobot_psg.evaluation import held_out
 
     table = SimpleNamespace(episode_ids=lambda: np.arange(10), root="/nowhere")
-    last = held_out_split([], table, "local/x", 0.2, seed=3, last=True)
-    assert last.test.tolist() == [8, 9] and last.train.tolist() == list(range(8)) and "the last 2" in last.leak_check
-    seeded = held_out_split([], table, "local/x", 0.2, seed=3)
+    monkeypatch.setattr(held_out, "episode_tasks", lambda root, repo_id: {})  # one task
+    last = held_out.held_out_split([], table, "local/x", 0.2, seed=3, last=True)
+    assert last.test.tolist() == [8, 9] and last.train.tolist() == list(range(8)) and "holds out" in last.leak_check
+    seeded = held_out.held_out_split([], table, "local/x", 0.2, seed=3)
     assert len(seeded.test) == 2 and "seeded" in seeded.leak_check
-    assert held_out_split([], table, "local/x", 0.25, seed=0, last=True).test.tolist() == [7, 8, 9]  # ceil(2.5)
+    # Tasks dealt in turn (OGBench's task demos: task 1 + seed % 5): each task's last episodes, as LeRobot's split.
+    tasks = {e: f"task {e % 3}" for e in range(10)}  # 4, 3 and 3 episodes
+    train, test = held_out.eval_split_episodes(np.arange(10), 0.25, tasks)
+    assert test.tolist() == [7, 8, 9] and train.tolist() == list(range(7))
+    assert held_out.eval_split_episodes(np.arange(10), 0.5, tasks)[1].tolist() == [4, 5, 6, 7, 8, 9]
+    with pytest.raises(ValueError, match="record more episodes per task"):
+        held_out.eval_split_episodes(np.arange(3), 0.25, {0: "a", 1: "b", 2: "c"})

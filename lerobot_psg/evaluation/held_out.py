@@ -63,22 +63,38 @@ def _same_dataset(training_dataset: dict, root: Path, repo_id: str) -> bool:
     return training_dataset.get("repo_id") == repo_id
 
 
-def last_episodes(episode_ids, test_fraction: float) -> tuple[np.ndarray, np.ndarray]:
-    """(train_ids, test_ids): the test episodes are the last ceil(n x test_fraction), as LeRobot's eval_split."""
+def eval_split_episodes(episode_ids, test_fraction: float, tasks: dict[int, str] | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """(train_ids, test_ids) as LeRobot's --dataset.eval_split splits them (lerobot.datasets.factory.
+    make_train_eval_datasets): per task, the last ceil(n_task x test_fraction) of its episodes. `tasks`: episode ->
+    its first task (None: one task)."""
     ids = np.unique(np.asarray(episode_ids))
-    n_test = math.ceil(len(ids) * test_fraction)
-    if not 0 < n_test < len(ids):
-        raise ValueError(f"--test_fraction={test_fraction} leaves no train or no test episode of {len(ids)}")
-    return ids[:-n_test], ids[-n_test:]
+    by_task: dict[str, list[int]] = {}
+    for e in ids:
+        by_task.setdefault((tasks or {}).get(int(e), ""), []).append(int(e))
+    test = [e for eps in by_task.values() for e in eps[len(eps) - math.ceil(len(eps) * test_fraction):]]
+    train = np.setdiff1d(ids, test)
+    if len(train) == 0 or not test:
+        raise ValueError(f"--test_fraction={test_fraction} leaves no train or no test episode of {len(ids)} "
+                         f"({len(by_task)} task(s)); record more episodes per task")
+    return train, np.sort(np.asarray(test, dtype=ids.dtype))
+
+
+def episode_tasks(root, repo_id: str) -> dict[int, str]:
+    """Each episode's first task, from the dataset's metadata (what LeRobot's eval_split groups by)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    return {int(i): (t[0] if len(t) else "") for i, t in zip(meta.episodes["episode_index"], meta.episodes["tasks"])}
 
 
 def held_out_split(encoders, table, repo_id: str, test_fraction: float, seed: int,
                    allow_trained_episodes: bool = False, last: bool = False) -> EpisodeSplit:
     """Train / test episodes for comparing `encoders` on `table`. When some encoder was pretrained on this
     dataset, the test episodes are exactly those that no compared encoder saw (the rest fit the probe). Otherwise a
-    seeded split, or with `last` the last ceil(n x test_fraction) episodes: those LeRobot's --dataset.eval_split
-    holds out of a pretraining, so a run without encoders (the planning oracles) tests on the episodes the encoders
-    pretrained that way will be tested on."""
+    seeded split, or with `last` the episodes LeRobot's --dataset.eval_split holds out of a pretraining (per task,
+    the last ceil(n_task x test_fraction)), so a run without encoders (the planning oracles) tests on the episodes
+    that encoders pretrained that way will be tested on."""
     ids = table.episode_ids()
     seen: dict[str, np.ndarray] = {}
     unknown = []
@@ -97,8 +113,8 @@ def held_out_split(encoders, table, repo_id: str, test_fraction: float, seed: in
                        "saw cannot be excluded", unknown)
     if not seen or not any(len(v) for v in seen.values()):
         if last:
-            train, test = last_episodes(ids, test_fraction)
-            how = f"the last {len(test)} episodes (as --dataset.eval_split={test_fraction:g} holds them out)"
+            train, test = eval_split_episodes(ids, test_fraction, episode_tasks(table.root, repo_id))
+            how = f"the {len(test)} episodes --dataset.eval_split={test_fraction:g} holds out (per task, the last)"
         else:
             train, test = split_episodes(ids, test_fraction, seed)
             how = "seeded episode split"
