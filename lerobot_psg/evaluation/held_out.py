@@ -43,12 +43,8 @@ def trained_episodes(training_dataset: dict | None, root: Path, repo_id: str) ->
     episodes = training_dataset.get("episodes")
     episodes = list(range(meta.total_episodes)) if episodes is None else [int(e) for e in episodes]
     split = float(training_dataset.get("eval_split") or 0.0)
-    if split > 0:  # LeRobot's make_train_eval_datasets: the last ceil(n * split) episodes of each task held out
-        tasks = meta.episodes["tasks"]
-        by_task: dict[str, list[int]] = {}
-        for ep in episodes:
-            by_task.setdefault(tasks[ep][0] if tasks[ep] else "", []).append(ep)
-        episodes = [e for eps in by_task.values() for e in eps[: len(eps) - math.ceil(len(eps) * split)]]
+    if split > 0:  # what LeRobot's make_train_eval_datasets trained on
+        episodes = eval_split_episodes(episodes, split, tasks_of(meta))[0]
     return np.asarray(sorted(episodes), dtype=np.int64)
 
 
@@ -80,12 +76,15 @@ def eval_split_episodes(episode_ids, test_fraction: float, tasks: dict[int, str]
     return train, np.sort(np.asarray(test, dtype=ids.dtype))
 
 
+def tasks_of(meta) -> dict[int, str]:
+    """Each episode's first task, from a LeRobotDatasetMetadata (what LeRobot's eval_split groups by)."""
+    return {int(i): (t[0] if len(t) else "") for i, t in zip(meta.episodes["episode_index"], meta.episodes["tasks"])}
+
+
 def episode_tasks(root, repo_id: str) -> dict[int, str]:
-    """Each episode's first task, from the dataset's metadata (what LeRobot's eval_split groups by)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
-    meta = LeRobotDatasetMetadata(repo_id, root=root)
-    return {int(i): (t[0] if len(t) else "") for i, t in zip(meta.episodes["episode_index"], meta.episodes["tasks"])}
+    return tasks_of(LeRobotDatasetMetadata(repo_id, root=root))
 
 
 def held_out_split(encoders, table, repo_id: str, test_fraction: float, seed: int,
