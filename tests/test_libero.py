@@ -166,7 +166,8 @@ def test_make_env_libero_goal_resets_and_steps_both_cameras(goal_env):
 
 def test_lerobot_eval_accepts_libero_goal(tmp_path):
     """lerobot-eval --env.type=libero --env.task=libero_goal on a fresh HOME, offline: the plugin's import hook is
-    all the set-up it gets. A psg_jepa policy built from scratch (random weights); 1 episode of 2 steps."""
+    all the set-up it gets, in the main process and in the 2 async env workers (forkserver processes, which import
+    LIBERO but not the plugin). A psg_jepa policy built from scratch (random weights); 2 episodes of 2 steps."""
     out = tmp_path / "eval"
     env = {k: v for k, v in ENV.items() if k != "LIBERO_CONFIG_PATH"}
     env["HOME"] = str(tmp_path)
@@ -174,14 +175,34 @@ def test_lerobot_eval_accepts_libero_goal(tmp_path):
         [str(BIN / "lerobot-eval"), "--env.type=libero", "--env.task=libero_goal", "--env.task_ids=[0]",
          f"--env.observation_height={IMAGE}", f"--env.observation_width={IMAGE}", "--env.episode_length=2",
          "--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.use_proprio=false", "--policy.device=cpu",
-         "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false", f"--output_dir={out}"],
+         "--eval.n_episodes=2", "--eval.batch_size=2", "--eval.use_async_envs=true", f"--output_dir={out}"],
         env=env, capture_output=True, text=True, timeout=1200, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-4000:]
     info = json.loads((out / "eval_info.json").read_text())
     [task] = info["per_task"]
     assert (task["task_group"], task["task_id"]) == ("libero_goal", 0)
-    assert len(task["metrics"]["successes"]) == 1 and info["overall"]["n_episodes"] == 1
-    [video] = task["metrics"]["video_paths"]
-    assert Path(video).stat().st_size > 0
+    assert len(task["metrics"]["successes"]) == 2 and info["overall"]["n_episodes"] == 2
+    videos = task["metrics"]["video_paths"]
+    assert len(videos) == 2 and all(Path(v).stat().st_size > 0 for v in videos)
     assert "Running rollout with at most 2 steps" in proc.stderr
     assert (tmp_path / ".libero" / "config.yaml").is_file() and not (tmp_path / ".cache" / "libero").exists()
+
+
+def test_stove_expert_turns_on_the_stove():
+    """The scripted expert (privileged knob pose, the env's own OSC delta actions) on two init states of LIBERO's
+    physics-only env; `python -m lerobot_psg.sim.libero_experts --lerobot_env` runs it in LeRobot's env too."""
+    from lerobot_psg.sim.libero_experts import TurnOnStoveExpert, make_goal_env, run_episode
+
+    env, inits, language = make_goal_env("turn_on_the_stove")
+    try:
+        assert language == "turn on the stove" and len(inits) == 50
+        expert = TurnOnStoveExpert()
+        env.reset()
+        env.set_init_state(inits[0])
+        assert not env.check_success()  # the stove starts off
+        for i in (0, 1):
+            ok, steps = run_episode(env, expert, inits[i], max_steps=300)
+            assert ok, f"init state {i}: no success in {steps} steps (expert phase {expert.phase})"
+            assert steps < 200
+    finally:
+        env.close()

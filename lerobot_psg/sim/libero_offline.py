@@ -83,10 +83,25 @@ def _write_default_config(config_file: Path, root: Path, assets: Path | None) ->
     logger.info("wrote LIBERO config %s", config_file)
 
 
+def _preload_in_forkserver() -> None:
+    """Have multiprocessing's fork server import the plugin, so that its workers fork with the set-up done.
+
+    lerobot-eval runs batch_size > 1 envs in ``forkserver`` workers (``use_async_envs``): fresh interpreters that
+    import LIBERO but not the plugin, where hf-libero would otherwise look for the assets on the Hub.
+    No effect on a fork server already running.
+    """
+    from multiprocessing import forkserver
+
+    preload = list(getattr(forkserver._forkserver, "_preload_modules", None) or ["__main__"])
+    if "lerobot_psg" not in preload:
+        forkserver.set_forkserver_preload([*preload, "lerobot_psg"])  # its import runs this set-up
+
+
 def setup_libero_offline(strict: bool = True) -> Path | None:
     """Make ``import libero.libero`` and LIBERO's envs work offline; idempotent. Returns the asset folder in use.
 
-    Writes only LIBERO's ``config.yaml`` (under ``$LIBERO_CONFIG_PATH``, else ``~/.libero``), and only if missing.
+    Writes only LIBERO's ``config.yaml`` (under ``$LIBERO_CONFIG_PATH``, else ``~/.libero``), and only if missing;
+    forkserver workers started later inherit the set-up.
     ``strict=False`` (the plugin's import hook) logs a missing asset wheel instead of raising, leaving hf-libero's
     own Hub download in place.
     """
@@ -112,4 +127,5 @@ def setup_libero_offline(strict: bool = True) -> Path | None:
     if assets is not None:
         # get_assets_path() returns this cached folder (if it exists) before it looks at the Hub.
         libero_pkg._assets_path_cache = str(assets)
+        _preload_in_forkserver()
     return assets
