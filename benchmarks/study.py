@@ -78,8 +78,7 @@ REPLAY_PLAN = ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=2
 # The oracles, before any encoder is pretrained: on the episodes --dataset.eval_split will hold out of the
 # pretraining (--held_out_last; per task, as LeRobot splits), so on the instances the latent planners are tested on.
 ORACLES = {"dataset": "ogbench_cube_task",
-           "plan": [*REPLAY_PLAN, "--epochs=5,25", "--data_fractions=1.0", "--seeds=0,1,2", "--held_out_last=true",
-                    "--test_fraction=0.2"]}
+           "plan": [*REPLAY_PLAN, "--epochs=5,25", "--data_fractions=1.0", "--seeds=0,1,2"]}
 
 PRESETS: dict[str, dict] = {
     "cpu": {
@@ -208,8 +207,7 @@ PRESETS: dict[str, dict] = {
         "plan_seeds": [0],
         "oracles": {"dataset": "ogbench_cube_task",
                     "plan": ["--env=ogbench_cube", "--protocol=replay", "--goal_offset=5", "--num_eval_episodes=2",
-                             "--epochs=1", "--data_fractions=1.0", "--seeds=0", "--planner.hidden=16",
-                             "--held_out_last=true", "--test_fraction=0.25"]},
+                             "--epochs=1", "--data_fractions=1.0", "--seeds=0", "--planner.hidden=16"]},
         "cem": ["--cem.samples=8", "--cem.elites=2", "--cem.iterations=1", "--cem.horizon=2"],
         "estimate_s": {"data": 20, "pretrain": 20, "probe": 30, "rollout": 25, "plan": 30},
     },
@@ -401,7 +399,8 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
         output = out / "eval" / env / "plan_oracles"
         stages.append(Stage(f"plan/{env}/oracles", "plan", env, [
             str(BIN / "lerobot-psg-plan"), f"--planners={','.join(ORACLE_CHOICES)}", *dataset_flags(env),
-            *oracle["plan"], f"--output_dir={output}"], output, needs=[f"data/{env}"], records=records, out=out))
+            *oracle["plan"], "--held_out_last=true", f"--test_fraction={p['eval_split']}",  # the pretraining's split
+            f"--output_dir={output}"], output, needs=[f"data/{env}"], records=records, out=out))
 
     def pretrain(env: str, variant: str, seed: int) -> Stage:
         output = out / "pretrain" / env / f"{variant}_s{seed}"
