@@ -80,6 +80,14 @@ REPLAY_PLAN = ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=2
 ORACLES = {"dataset": "ogbench_cube_task",
            "plan": [*REPLAY_PLAN, "--epochs=5,25", "--data_fractions=1.0", "--seeds=0,1,2"]}
 
+# LeWM's CEM as its eval config runs it (lerobot-psg-plan's CEM defaults: 300 samples, 30 elites, 30 iterations,
+# horizon 5; and LeWM's receding horizon 5, where the CLI re-plans after every chunk by default), beside the cheaper
+# setting a preset's "cem" flags give: its success and planning time per env step with one seed's psg and lewm world
+# models, on 50 replay instances (LeWM's eval count) of the same held-out demos.
+CEM_LEWM = {"dataset": "ogbench_cube_task", "seed": 0, "encoders": ["psg", "lewm"],
+            "plan": ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=50", "--planners=cem",
+                     "--cem.receding_horizon=5", "--seeds=0"]}
+
 PRESETS: dict[str, dict] = {
     "cpu": {
         "description": "fits the 2-core CPU: section 7's pretraining recipe, each pretraining run about 20 minutes",
@@ -122,6 +130,8 @@ PRESETS: dict[str, dict] = {
         "oracles": ORACLES,
         # LeWM's CEM (300 samples, 30 elites, 30 iterations) costs about 9x this per env decision on 2 cores.
         "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
+        # LeWM's CEM itself, measured beside that cheaper setting: CEM_LEWM's stage.
+        "cem_lewm": CEM_LEWM,
         # Seconds per stage, for the dry run's estimate: pretrain is docs/scaling.md's step time; data is section 7's
         # recording rate (200 demos in 742 s, 2 workers) and a 3-episode OGBench timing here (6.6 s per episode,
         # 1 worker); the evaluations are seed 0's own stages (stage_log.jsonl of 2026-12-15: probes 653-811 s,
@@ -437,6 +447,15 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
         return Stage(f"{kind}/{env}/{tag}", kind, env, cmd, output, seed, needs=[f"data/{env}", *[r.id for r in runs]],
                      checkpoints=[r.output for r in runs], records=records, out=out)
 
+    def cem_lewm_stage(cem: dict, runs: list[Stage]) -> Stage:
+        env = cem["dataset"]
+        output = out / "eval" / env / "plan_cem_lewm"
+        cmd = [str(BIN / "lerobot-psg-plan"), f"--encoders={','.join(f'{r.variant}={r.output}' for r in runs)}",
+               *dataset_flags(env), *cem["plan"], f"--output_dir={output}"]
+        return Stage(f"plan/{env}/cem_lewm", "plan", env, cmd, output, runs[0].seed,
+                     needs=[f"data/{env}", *[r.id for r in runs]], checkpoints=[r.output for r in runs],
+                     records=records, out=out)
+
     main_runs: dict[tuple[str, int], list[Stage]] = {}
     for seed in p["seeds"]:
         for env in p["datasets"]:
@@ -446,6 +465,9 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
             for kind in dataset_evals(p, env):
                 floors = p["floors"] if kind == "probe" or (kind == "plan" and env in p["plan_floors"]) else []
                 stages.append(evaluation(kind, env, runs, f"s{seed}", floors))
+            cem = p.get("cem_lewm")
+            if cem and (cem["dataset"], cem["seed"]) == (env, seed):
+                stages.append(cem_lewm_stage(cem, [r for r in runs if r.variant in cem["encoders"]]))
     if p["ablations"]:
         env, seed = p["ablation_dataset"], p["seeds"][0]
         runs = [pretrain(env, v, seed) for v in p["ablations"]]
@@ -886,7 +908,7 @@ def readout_section(p, env, runs, horizons, img_dir, rel, verdicts) -> list[str]
 
 def plan_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
     runs = [s.result() for s in stages if s.kind == "plan" and s.dataset == env
-            and not s.id.endswith(("/ablations", "/oracles"))]
+            and not s.id.endswith(("/ablations", "/oracles", "/cem_lewm"))]
     runs = [r for r in runs if r]
     if not runs:
         return ["Planning with the encoders: not measured yet."]
@@ -951,7 +973,42 @@ def plan_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
                 f"world-model seeds):", "", md_table(["Encoder", "success (%)", "planning ms per env step"], rows), ""]
         if all(max(c["success"]) == 0 for per in cem for c in per.values() if c.get("success")):
             out += ["CEM, too, reached 0% of the goals with every world model.", ""]
-    return out
+    return out + cem_lewm_section(p, env, stages)
+
+
+def cem_lewm_section(p, env, stages) -> list[str]:
+    """LeWM's CEM settings beside the preset's cheaper ones, for the world models of one seed: success and planning
+    ms per env step of each (the cheaper setting's cells from that seed's plan stage)."""
+    cem = p.get("cem_lewm")
+    if not cem or cem["dataset"] != env:
+        return []
+    stage_id = f"plan/{env}/cem_lewm"
+    lewm = next((s for s in stages if s.id == stage_id), None)
+    result = lewm.result() if lewm else None
+    if not result:
+        return [f"CEM at LeWM's own settings: not measured yet (stage `{stage_id}`).", ""]
+    cheap_stage = next((s for s in stages if s.id == f"plan/{env}/s{cem['seed']}"), None)
+    cheap = ((cheap_stage.result() if cheap_stage else None) or {}).get("results", {}).get("cem") or {}
+
+    def cells(res: dict, label: str) -> list[str]:
+        c = res.get(label) or {}
+        if "success" not in c:
+            return ["", ""]
+        return [f"{100 * np.mean(c['success']):.1f}", f"{np.mean(c['ms_per_step']):.0f}"]
+
+    def described(r: dict | None) -> str:
+        c = (r or {}).get("config", {}).get("cem", {})
+        return (f"{c.get('samples')} samples, {c.get('elites')} elites, {c.get('iterations')} iterations, horizon "
+                f"{c.get('horizon')}, receding horizon {c.get('receding_horizon')}") if c else "not run"
+
+    n = len(result.get("goal_instances", []))
+    rows = [[label, *cells(result["results"].get("cem") or {}, label), *cells(cheap, label)]
+            for label in cem["encoders"]]
+    return [f"**CEM at LeWM's own settings** ({described(result)}; {n} goal instances, world-model seed "
+            f"{cem['seed']}) beside the cheaper setting above ({described(cheap_stage.result() if cheap_stage else None)};"
+            f" its instances). Planning time is wall time per env step on this machine:", "",
+            md_table(["Encoder", "LeWM's CEM: success (%)", "ms per env step", "cheaper CEM: success (%)",
+                      "ms per env step"], rows), ""]
 
 
 def oracle_section(p, stages) -> list[str]:

@@ -49,7 +49,8 @@ def test_every_stage_is_built_in_order(preset, tmp_path):
     assert kinds.count("probe") == len(p["seeds"]) * with_probes + 1
     assert kinds.count("rollout") == len(p["seeds"]) * with_probes + 1
     # the oracles, one plan stage per seed on each planning dataset, and the ablations' where they plan
-    assert kinds.count("plan") == 1 + len(p["seeds"]) * len(p["plan"]) + ("plan" in p["ablation_evals"])
+    assert kinds.count("plan") == (1 + len(p["seeds"]) * len(p["plan"]) + ("plan" in p["ablation_evals"])
+                                   + ("cem_lewm" in p))
     ids = [s.id for s in stages]
     # The oracles run before any encoder is pretrained, on held-out replay instances of the expert task demos.
     oracles = stages[ids.index("plan/ogbench_cube_task/oracles")]
@@ -70,6 +71,33 @@ def test_every_stage_is_built_in_order(preset, tmp_path):
     (encoders,) = [c for c in replay.cmd if c.startswith("--encoders=")]
     assert all(f in encoders for f in p["floors"]) and "psg=" in encoders
     assert oracles.output != replay.output and "--held_out_last=true" in oracles.cmd
+    if "cem_lewm" in p:  # LeWM's CEM beside the cheaper one: its defaults, on seed 0's psg and lewm, after them
+        cem = stages[ids.index("plan/ogbench_cube_task/cem_lewm")]
+        assert "--planners=cem" in cem.cmd and "--cem.receding_horizon=5" in cem.cmd
+        assert not any(c.startswith(("--cem.samples", "--cem.elites", "--cem.iterations")) for c in cem.cmd)
+        assert cem.needs[1:] == ["pretrain/ogbench_cube_task/psg_s0", "pretrain/ogbench_cube_task/lewm_s0"]
+        assert ids.index(replay.id) < ids.index(cem.id) < ids.index("pretrain/ogbench_cube_task/psg_s1")
+
+
+def test_the_cem_section_sets_lewms_settings_beside_the_cheaper_ones(tmp_path):
+    p = {**study.PRESETS["cpu"], "name": "cpu"}
+    stages = study.build_stages("cpu", tmp_path, ["gcidm", "cem"], records=tmp_path / "records")
+    (section,) = [line for line in study.cem_lewm_section(p, "ogbench_cube_task", stages) if line]
+    assert "not measured yet" in section and "plan/ogbench_cube_task/cem_lewm" in section
+
+    def record(stage_id: str, settings: dict, cells: dict) -> types.SimpleNamespace:
+        result = {"config": {"cem": settings}, "goal_instances": ["g"] * 50, "results": {"cem": cells}}
+        return types.SimpleNamespace(id=stage_id, result=lambda: result)
+
+    lewm = record("plan/ogbench_cube_task/cem_lewm",
+                  {"samples": 300, "elites": 30, "iterations": 30, "horizon": 5, "receding_horizon": 5},
+                  {"psg": {"success": [0.5], "ms_per_step": [120.0]}, "lewm": {"success": [0.25], "ms_per_step": [110.0]}})
+    cheap = record("plan/ogbench_cube_task/s0",
+                   {"samples": 100, "elites": 10, "iterations": 10, "horizon": 5, "receding_horizon": 1},
+                   {"psg": {"success": [0.1], "ms_per_step": [40.0]}})
+    text = "\n".join(study.cem_lewm_section(p, "ogbench_cube_task", [cheap, lewm]))
+    assert "300 samples, 30 elites, 30 iterations, horizon 5, receding horizon 5" in text
+    assert "| psg | 50.0 | 120 | 10.0 | 40 |" in text and "| lewm | 25.0 | 110 |  |  |" in text
 
 
 def test_dry_run_lists_every_stage_and_runs_nothing(tmp_path, capsys):
