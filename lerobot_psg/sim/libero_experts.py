@@ -114,7 +114,243 @@ class TurnOnStoveExpert:
         return np.concatenate([dpos, drot, [gripper]]).astype(np.float32)
 
 
-EXPERTS = {"turn_on_the_stove": TurnOnStoveExpert}
+# ---------------------------------------------------------------------------------------------------------------
+# The other LIBERO-Goal tasks: a small scripted engine (one generator per task) and shared pick-and-place,
+# open-the-drawer and push structures. Geometry below is LIBERO-Goal's scene (the same BDDL regions in all 10 tasks;
+# the init states move the objects by about +-1.5 cm, never their yaw).
+
+# The gripper pointing down, fingers closing along world y (the eef frame's x axis is world y, its z axis world -z).
+R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+PAD_BACK = 0.004  # the finger pads' centre sits this far behind the eef site (grip_site), along the pointing axis
+OPEN_WIDTH = 0.077  # finger joint gap when open (qpos[0] - qpos[1])
+
+
+def _rot_y(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _pointing(direction: np.ndarray) -> np.ndarray:
+    """Gripper orientation pointing along a horizontal world direction, fingers closing along world z."""
+    z = np.asarray(direction, float) / np.linalg.norm(direction)
+    x = np.array([0.0, 0.0, -1.0])
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+@dataclass
+class ScriptedExpert:
+    """Base: ``_script()`` is a generator of 7-D actions (one per env step), built from ``_move``/``_hold`` phases.
+
+    A phase drives the end effector to a target (re-evaluated every step: targets may follow objects) with a
+    P-controller through the env's OSC_POSE deltas, the orientation held at the last commanded one.
+    """
+
+    task: str = ""
+    speed: float = 1.0  # max norm of the position part of an action (1 = 5 cm of OSC goal offset)
+    phase: str = field(default="", init=False)
+    t_phase: int = field(default=0, init=False)
+
+    # -- the engine ----------------------------------------------------------------------------------------------
+    def reset(self, env) -> None:
+        self._e = _inner(env)
+        self._rot = R_DOWN
+        self._grip = OPEN
+        self.phase, self.t_phase = "", 0
+        self._gen = self._script()
+
+    def act(self, env) -> np.ndarray:
+        self._e = _inner(env)  # the robosuite env object stays; its sim is replaced at a hard reset
+        try:
+            return next(self._gen)
+        except StopIteration:  # the script is over: hold still
+            self.phase = "done"
+            return np.array([0, 0, 0, 0, 0, 0, self._grip], dtype=np.float32)
+
+    def _script(self):
+        raise NotImplementedError
+        yield
+
+    @property
+    def _sim(self):
+        return self._e.sim
+
+    def _eef(self) -> np.ndarray:
+        return np.array(self._sim.data.site_xpos[self._e.robots[0].eef_site_id])
+
+    def _ee_rot(self) -> np.ndarray:
+        return np.array(self._e.robots[0].controller.ee_ori_mat)
+
+    def _body(self, name: str) -> np.ndarray:
+        return np.array(self._sim.data.body_xpos[self._e.obj_body_id[name]])
+
+    def _site(self, name: str) -> np.ndarray:
+        return np.array(self._sim.data.get_site_xpos(name))
+
+    def _geom(self, name: str) -> np.ndarray:
+        return np.array(self._sim.data.geom_xpos[self._sim.model.geom_name2id(name)])
+
+    def _width(self) -> float:
+        q = self._sim.data.qpos[self._e.robots[0]._ref_gripper_joint_pos_indexes]
+        return float(q[0] - q[1])
+
+    def _grasping(self, obj: str) -> bool:
+        """Both fingers (pad or finger body) touch the object: robosuite's grasp check, which counts pads only, misses
+        the bowl's slanted rim, pinched between one finger's pad and the other finger's side."""
+        geoms = self._e.robots[0].gripper.important_geoms
+        model = self._e.get_object(obj)
+        return all(self._e.check_contact(geoms[f], model) for f in ("left_finger", "right_finger"))
+
+    def _grip_to(self, width: float):
+        """A gripper command servoing the finger gap to ``width`` (the gripper integrates the action's sign)."""
+        def command() -> float:
+            w = self._width()
+            return CLOSED if w > width + 0.003 else OPEN if w < width - 0.003 else 0.0
+        return command
+
+    def _action(self, target: np.ndarray, rot: np.ndarray, gripper: float, speed: float) -> np.ndarray:
+        dpos = (target - self._eef()) / POS_SCALE
+        norm = np.linalg.norm(dpos)
+        if norm > speed:
+            dpos = dpos * (speed / norm)
+        drot = np.clip(_axis_angle(rot @ self._ee_rot().T) / ROT_SCALE, -1.0, 1.0)
+        return np.concatenate([dpos, drot, [gripper]]).astype(np.float32)
+
+    def _move(self, name: str, target, gripper=None, rot=None, tol: float = 0.008, rot_tol: float = 0.08,
+              min_steps: int = 0, max_steps: int = 80, speed: float | None = None, until=None):
+        """Drive to ``target`` (a point or a callable giving one); done when within ``tol`` (and ``rot_tol`` rad),
+        or when ``until()`` holds, after ``min_steps``; gives up after ``max_steps``. Returns whether it got there."""
+        self.phase, self.t_phase = name, 0
+        if rot is not None:
+            self._rot = rot
+        if gripper is not None:
+            self._grip = gripper
+        for t in range(max_steps):
+            goal = np.asarray(target() if callable(target) else target, float)
+            if t >= min_steps:
+                if until is not None and until():
+                    return True
+                rot_err = np.linalg.norm(_axis_angle(self._rot @ self._ee_rot().T))
+                if until is None and np.linalg.norm(goal - self._eef()) < tol and rot_err < rot_tol:
+                    return True
+            self.t_phase = t + 1
+            g = self._grip() if callable(self._grip) else self._grip
+            yield self._action(goal, self._rot, g, self.speed if speed is None else speed)
+        return False
+
+    def _hold(self, name: str, steps: int, gripper=None):
+        """Stay where the end effector is (e.g. while the gripper opens or closes)."""
+        here = self._eef()
+        yield from self._move(name, here, gripper=gripper, min_steps=steps, max_steps=steps, tol=0.0)
+
+    # -- shared pieces ---------------------------------------------------------------------------------------------
+    def _pick(self, obj: str, offset: np.ndarray, rot: np.ndarray = R_DOWN, lift_z: float = 1.10,
+              approach: float = 0.08, width: float | None = None, tries: int = 2):
+        """Top-down grasp of ``obj`` with the eef at ``obj origin + offset``, then lift to ``lift_z``.
+        Returns whether the object is held (re-tries once where the grasp missed)."""
+        for attempt in range(tries):
+            grasp = lambda: self._body(obj) + offset
+            pre_grip = OPEN if width is None else self._grip_to(width)
+            yield from self._move("approach", lambda: grasp() + [0, 0, approach], pre_grip, rot, tol=0.012,
+                                  max_steps=100)
+            yield from self._move("descend", grasp, None, tol=0.006, max_steps=50, speed=0.5)
+            yield from self._hold("close", 10, CLOSED)
+            if self._grasping(obj):
+                break
+            yield from self._move("regrasp", lambda: self._eef() + [0, 0, 0.03], OPEN, tol=0.01, max_steps=15)
+        yield from self._move("lift", lambda: np.r_[self._eef()[:2], lift_z], CLOSED, tol=0.02, max_steps=60)
+        return self._grasping(obj)
+
+    def _place(self, obj: str, target, lift_z: float, drop: float = 0.01, speed: float = 1.0):
+        """Carry the held ``obj`` so that its origin reaches ``target()`` + ``drop`` m, open, and back off up.
+        The object-to-gripper offset is measured once the object hangs in the grasp."""
+        off = self._body(obj) - self._eef()
+        above = lambda: np.r_[(target() - off)[:2], lift_z]
+        yield from self._move("carry", above, CLOSED, tol=0.015, max_steps=120, speed=speed)
+        off = self._body(obj) - self._eef()  # again, after the swing of the carry
+        yield from self._move("lower", lambda: target() + [0, 0, drop] - off, CLOSED, tol=0.006, max_steps=80,
+                              speed=0.5)
+        yield from self._hold("release", 8, OPEN)
+        yield from self._move("retreat", lambda: np.r_[self._eef()[:2], lift_z], OPEN, tol=0.02, max_steps=30)
+
+
+# The bowl is grasped by its rim at the +y side (9.4-10.8 cm across: too wide for the 7.7 cm gripper): one finger
+# inside, one outside, the pads at the rim's height (the bowl's origin is its bottom, the rim 5 cm above it).
+BOWL_RIM_GRASP = np.array([0.0, 0.048, 0.032])
+BOTTLE_NECK_GRASP = np.array([0.0, 0.0, 0.113])  # the bottle's origin is its bottom; its neck ends at +0.158
+
+
+@dataclass
+class PickPlaceExpert(ScriptedExpert):
+    """Pick ``obj`` top-down, carry it at ``lift_z`` and set its origin down at ``_target()`` (+ ``drop``)."""
+
+    obj: str = ""
+    grasp_offset: tuple = (0.0, 0.0, 0.0)
+    lift_z: float = 1.10
+    drop: float = 0.01
+
+    def _target(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _script(self):
+        yield from self._pick(self.obj, np.array(self.grasp_offset), lift_z=self.lift_z)
+        yield from self._place(self.obj, self._target, self.lift_z, self.drop)
+
+
+@dataclass
+class BowlOnPlateExpert(PickPlaceExpert):
+    """"put the bowl on the plate": LIBERO's On(bowl, plate) is the bowl's origin within 3 cm of the plate's (xy),
+    not below it, the two in contact."""
+
+    task: str = "put_the_bowl_on_the_plate"
+    obj: str = "akita_black_bowl_1"
+    grasp_offset: tuple = tuple(BOWL_RIM_GRASP)
+    lift_z: float = 1.05
+
+    def _target(self) -> np.ndarray:
+        return self._body("plate_1") + [0.0, 0.0, 0.005]
+
+
+@dataclass
+class BowlOnStoveExpert(PickPlaceExpert):
+    """"put the bowl on the stove": On(bowl, flat_stove_1_cook_region) is the bowl's origin within the region's
+    7.5 x 7.5 cm box over the burner (0-10 cm above its plate) and the bowl touching the stove."""
+
+    task: str = "put_the_bowl_on_the_stove"
+    obj: str = "akita_black_bowl_1"
+    grasp_offset: tuple = tuple(BOWL_RIM_GRASP)
+    lift_z: float = 1.06
+
+    def _target(self) -> np.ndarray:
+        return self._site("flat_stove_1_cook_region") + [0.0, 0.0, 0.028]  # the burner's top is 2.5 cm above it
+
+
+@dataclass
+class BowlOnCabinetExpert(PickPlaceExpert):
+    """"put the bowl on top of the cabinet": On(bowl, wooden_cabinet_1_top_side) is the bowl's origin over the
+    cabinet's top (12.5 x 9.4 cm half extents), up to 10 cm above it, the bowl touching the cabinet."""
+
+    task: str = "put_the_bowl_on_top_of_the_cabinet"
+    obj: str = "akita_black_bowl_1"
+    grasp_offset: tuple = tuple(BOWL_RIM_GRASP)
+    lift_z: float = 1.25
+
+    def _target(self) -> np.ndarray:
+        return self._site("wooden_cabinet_1_top_side") + [0.0, 0.02, 0.003]
+
+
+@dataclass
+class CreamCheeseInBowlExpert(PickPlaceExpert):
+    """"put the cream cheese in the bowl": On(cream_cheese, bowl) is the cheese's origin within 3 cm of the bowl's
+    (xy), not below it, the two in contact. The 8.2 x 4.2 x 1.8 cm box is grasped across its 4.2 cm width."""
+
+    task: str = "put_the_cream_cheese_in_the_bowl"
+    obj: str = "cream_cheese_1"
+    grasp_offset: tuple = (0.0, 0.0, -0.002)
+    lift_z: float = 1.05
+    drop: float = 0.03
+
+    def _target(self) -> np.ndarray:
+        return self._body("akita_black_bowl_1") + [0.0, 0.0, 0.02]
 
 
 def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
@@ -140,6 +376,15 @@ def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
         env = ControlEnv(bddl_file_name=bddl, use_camera_obs=False, has_offscreen_renderer=False,
                          has_renderer=False)
     return env, get_task_init_states(suite, task_id), t.language
+
+
+EXPERTS = {
+    "turn_on_the_stove": TurnOnStoveExpert,
+    "put_the_bowl_on_the_plate": BowlOnPlateExpert,
+    "put_the_bowl_on_the_stove": BowlOnStoveExpert,
+    "put_the_bowl_on_top_of_the_cabinet": BowlOnCabinetExpert,
+    "put_the_cream_cheese_in_the_bowl": CreamCheeseInBowlExpert,
+}
 
 
 def run_episode(env, expert, init_state, max_steps: int = 300, settle_steps: int = 10) -> tuple[bool, int]:
