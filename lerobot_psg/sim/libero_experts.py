@@ -218,20 +218,27 @@ class ScriptedExpert:
     def _move(self, name: str, target, gripper=None, rot=None, tol: float = 0.008, rot_tol: float = 0.08,
               min_steps: int = 0, max_steps: int = 80, speed: float | None = None, until=None):
         """Drive to ``target`` (a point or a callable giving one); done when within ``tol`` (and ``rot_tol`` rad),
-        or when ``until()`` holds, after ``min_steps``; gives up after ``max_steps``. Returns whether it got there."""
+        or when ``until()`` holds, after ``min_steps``; gives up after ``max_steps``, or when the end effector has
+        stalled (moved under 2 mm in 8 steps: blocked by contact, or at the arm's reach). Returns whether it got
+        there."""
         self.phase, self.t_phase = name, 0
         if rot is not None:
             self._rot = rot
         if gripper is not None:
             self._grip = gripper
+        trail = []
         for t in range(max_steps):
             goal = np.asarray(target() if callable(target) else target, float)
+            eef = self._eef()
+            trail.append(eef)
             if t >= min_steps:
                 if until is not None and until():
                     return True
                 rot_err = np.linalg.norm(_axis_angle(self._rot @ self._ee_rot().T))
-                if until is None and np.linalg.norm(goal - self._eef()) < tol and rot_err < rot_tol:
+                if until is None and np.linalg.norm(goal - eef) < tol and rot_err < rot_tol:
                     return True
+                if tol > 0 and t >= min_steps + 8 and np.linalg.norm(eef - trail[-9]) < 0.002:
+                    return False
             self.t_phase = t + 1
             g = self._grip() if callable(self._grip) else self._grip
             yield self._action(goal, self._rot, g, self.speed if speed is None else speed)
@@ -276,7 +283,7 @@ class ScriptedExpert:
 # The bowl is grasped by its rim at the +y side (9.4-10.8 cm across: too wide for the 7.7 cm gripper): one finger
 # inside, one outside, the pads at the rim's height (the bowl's origin is its bottom, the rim 5 cm above it).
 BOWL_RIM_GRASP = np.array([0.0, 0.048, 0.032])
-BOTTLE_NECK_GRASP = np.array([0.0, 0.0, 0.113])  # the bottle's origin is its bottom; its neck ends at +0.158
+BOTTLE_NECK_GRASP = np.array([0.0, 0.0, 0.121])  # the bottle's origin is its bottom, its top 15.8 cm above
 
 
 @dataclass
@@ -353,6 +360,20 @@ class CreamCheeseInBowlExpert(PickPlaceExpert):
         return self._body("akita_black_bowl_1") + [0.0, 0.0, 0.02]
 
 
+@dataclass
+class BottleOnCabinetExpert(PickPlaceExpert):
+    """"put the wine bottle on top of the cabinet": the bottle's origin (its bottom) over the cabinet's top, up to
+    10 cm above it, touching the cabinet. Grasped by the neck (1.4 cm across), carried upright."""
+
+    task: str = "put_the_wine_bottle_on_top_of_the_cabinet"
+    obj: str = "wine_bottle_1"
+    grasp_offset: tuple = tuple(BOTTLE_NECK_GRASP)
+    lift_z: float = 1.30
+
+    def _target(self) -> np.ndarray:
+        return self._site("wooden_cabinet_1_top_side") + [0.0, 0.02, 0.003]
+
+
 def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
     """LIBERO's own env of a LIBERO-Goal task (hf-libero's benchmark API), and the task's init states."""
     import os
@@ -384,6 +405,7 @@ EXPERTS = {
     "put_the_bowl_on_the_stove": BowlOnStoveExpert,
     "put_the_bowl_on_top_of_the_cabinet": BowlOnCabinetExpert,
     "put_the_cream_cheese_in_the_bowl": CreamCheeseInBowlExpert,
+    "put_the_wine_bottle_on_top_of_the_cabinet": BottleOnCabinetExpert,
 }
 
 
