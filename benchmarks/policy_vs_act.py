@@ -372,7 +372,8 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
                                  *train_data, *preset["train"], *common, f"--output_dir={head}"],
                                 run_dir / "train.log")
     readout = (encode_section(preset, a.readout)["visual_readout"] if "encode" in preset or a.readout
-               else flag_value(preset["train"], "policy.visual_readout") or "cls")
+               else flag_value(preset["train"], "policy.readout.type")
+               or flag_value(preset["train"], "policy.visual_readout") or "cls")  # the latter: deprecated
     return {"checkpoint": str(head / "checkpoints" / "last" / "pretrained_model"), "seconds": times,
             "readout": readout, "encoder": str(encoder)}
 

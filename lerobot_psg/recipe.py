@@ -16,6 +16,9 @@ from lerobot_psg.sim.features import ENV_STATE_KEY
 # The repository this package runs from (an editable install or the source tree on PYTHONPATH): configs/ is there.
 REPO = Path(__file__).resolve().parent.parent
 POLICY_PRESETS = REPO / "configs" / "policy"
+# The train flags that state what a preset's 'encode' section states (with the deprecated spellings).
+READOUT_FLAGS = ("--policy.readout.type=", "--policy.readout.thumbnail_size=", "--policy.visual_readout=",
+                 "--policy.thumbnail_size=")
 
 
 def load_preset(name_or_path: str) -> dict:
@@ -40,7 +43,7 @@ def check_preset(preset: dict, name: str) -> None:
     """Refuse, before anything runs, a preset that states a fact twice: the readout belongs to 'encode' (the head is
     trained with it), the shading and render size to 'record' (aloha_fast evaluates frames rendered as the demos
     were)."""
-    stated = [f for f in preset["train"] if f.startswith(("--policy.visual_readout=", "--policy.thumbnail_size="))]
+    stated = [f for f in preset["train"] if f.startswith(READOUT_FLAGS)]
     if stated and "encode" in preset:
         raise SystemExit(f"{name}: {stated} in 'train' repeats the 'encode' section; state the readout there only")
     stated = [f for f in preset["eval"] if f.startswith(("--env.cheap_shading", "--env.render_"))]

@@ -29,7 +29,7 @@ psg_jepa, building and training
   dataset lacks a declared camera / state      test_policy_unit.py::test_error_dataset_lacks_a_declared_feature
   env_state=input without the key; no input at all
       test_policy_unit.py::test_a_state_only_policy_has_no_encoder_and_needs_its_inputs
-  n_action_steps > chunk_size; ensembling with n_action_steps > 1; unknown visual_readout
+  n_action_steps > chunk_size; ensembling with n_action_steps > 1; unknown readout.type
       test_policy_unit.py::test_error_bad_chunk_settings,
       ::test_temporal_ensembling_averages_every_prediction_for_a_step, ::test_an_unknown_visual_readout_is_refused
   reload with weights of other blocks          test_policy_unit.py::test_reload_refuses_weights_that_do_not_fit
@@ -123,10 +123,10 @@ def wm_config(**kwargs):
 
 
 def jepa_config(**kwargs):
-    from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+    from lerobot_psg.policy.configuration_psg_jepa import HeadSpec, PSGJEPAConfig
 
-    return PSGJEPAConfig(**({"model_size": "tiny", "head_hidden_dim": 32, "chunk_size": 4, "n_action_steps": 4,
-                             "device": "cpu"} | kwargs))
+    return PSGJEPAConfig(**({"model_size": "tiny", "head": HeadSpec(hidden_dim=32), "chunk_size": 4,
+                             "n_action_steps": 4, "device": "cpu"} | kwargs))
 
 
 def with_non_finite(src: Path, dst: Path, key: str, row: int, value=float("nan")) -> Path:
@@ -218,7 +218,7 @@ def ckpts(data):
         wm=wm, policy=policy, act=act, damaged=damaged, cut_config=cut_config,
         wm_other_size=copy(wm, "wm_other_size", "pretrained_model/config.json", edit={"embed_dim": 48}),
         wm_newer_variant=copy(wm, "wm_newer_variant", "pretrained_model/config.json", edit={"variant": "psg_v2"}),
-        policy_other_size=copy(policy, "policy_other_size", "config.json", edit={"head_hidden_dim": 48}))
+        policy_other_size=copy(policy, "policy_other_size", "config.json", edit={"head": {"hidden_dim": 48}}))
 
 
 # --- checkpoints: damaged files, for every consumer -------------------------------------------------------------------
@@ -382,7 +382,7 @@ def test_a_hub_id_not_in_the_offline_cache(data, monkeypatch, capsys):
 def policy(**kwargs):
     from lerobot.configs.types import FeatureType, PolicyFeature
 
-    from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+    from lerobot_psg.policy.configuration_psg_jepa import HeadSpec, PSGJEPAConfig
     from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 
     inputs = {CAM: PolicyFeature(type=FeatureType.VISUAL, shape=(3, H, W)),
@@ -392,7 +392,7 @@ def policy(**kwargs):
         kwargs["env_state"] = "input"
     config = PSGJEPAConfig(input_features=inputs, output_features={"action": PolicyFeature(type=FeatureType.ACTION,
                                                                                             shape=(2,))},
-                           **({"model_size": "tiny", "head_hidden_dim": 32, "device": "cpu"} | kwargs))
+                           **({"model_size": "tiny", "head": HeadSpec(hidden_dim=32), "device": "cpu"} | kwargs))
     torch.manual_seed(0)
     return PSGJEPAPolicy(config)
 

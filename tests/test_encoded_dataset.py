@@ -40,7 +40,7 @@ def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthet
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
-    from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+    from lerobot_psg.policy.configuration_psg_jepa import HeadSpec, PSGJEPAConfig, ReadoutSpec
 
     res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "enc", f"--visual_readout={readout}", "--thumbnail_size=4")
     assert res.returncode == 0, res.stderr[-2000:]
@@ -50,9 +50,10 @@ def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthet
         assert meta["thumbnail_size"] == 4 and meta["output_shape"] == [meta["output_shape"][0]]
 
     def policy_on(root, preload=False):
-        cfg = PSGJEPAConfig(encoder_path=str(encoder_ckpt), freeze_encoder=True, visual_readout=readout,
-                            readout_queries=2, readout_value_dim=4, chunk_size=4, n_action_steps=4,
-                            head_hidden_dim=32, preload_encoded=preload, thumbnail_size=4, device="cpu")
+        cfg = PSGJEPAConfig(encoder_path=str(encoder_ckpt), freeze_encoder=True,
+                            readout=ReadoutSpec(type=readout, queries=2, value_dim=4, thumbnail_size=4),
+                            chunk_size=4, n_action_steps=4, head=HeadSpec(hidden_dim=32), preload_encoded=preload,
+                            device="cpu")
         ds_meta = LeRobotDatasetMetadata(REPO_ID, root=root)
         torch.manual_seed(0)
         policy = make_policy(cfg, ds_meta=ds_meta)
@@ -89,8 +90,8 @@ def test_a_batch_of_the_encoded_dataset_is_the_image_batch(encoder_ckpt, synthet
         from lerobot_psg.errors import PSGConfigError
 
         with pytest.raises(PSGConfigError, match="--thumbnail_size=2"):
-            make_policy(PSGJEPAConfig(encoder_path=str(encoder_ckpt), freeze_encoder=True, visual_readout=readout,
-                                      thumbnail_size=2, device="cpu"),
+            make_policy(PSGJEPAConfig(encoder_path=str(encoder_ckpt), freeze_encoder=True,
+                                      readout=ReadoutSpec(type=readout, thumbnail_size=2), device="cpu"),
                         ds_meta=LeRobotDatasetMetadata(REPO_ID, root=tmp_path / "enc"))
 
 
@@ -101,21 +102,21 @@ def test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy(encoder_ckpt
 
     assert encode(encoder_ckpt, synthetic_dataset, tmp_path / "enc", "--visual_readout=patches").returncode == 0
     args = [cli("lerobot-train"), "--policy.type=psg_jepa", f"--policy.encoder_path={encoder_ckpt}",
-            "--policy.freeze_encoder=true", "--policy.head_hidden_dim=32", "--policy.chunk_size=4",
+            "--policy.freeze_encoder=true", "--policy.head.hidden_dim=32", "--policy.chunk_size=4",
             "--policy.n_action_steps=4", f"--dataset.repo_id={REPO_ID}", f"--dataset.root={tmp_path / 'enc'}",
             "--steps=2", "--batch_size=4", "--num_workers=0", "--policy.device=cpu", "--wandb.enable=false",
             "--save_freq=2"]
     wrong = subprocess.run(args + [f"--output_dir={tmp_path / 'wrong'}"], capture_output=True, text=True, timeout=600)
-    assert wrong.returncode != 0 and "--policy.visual_readout=patches" in wrong.stderr  # encoded for patches
-    res = subprocess.run(args + ["--policy.visual_readout=patches", f"--output_dir={tmp_path / 'run'}"],
+    assert wrong.returncode != 0 and "--policy.readout.type=patches" in wrong.stderr  # encoded for patches
+    res = subprocess.run(args + ["--policy.readout.type=patches", f"--output_dir={tmp_path / 'run'}"],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
-    preloaded = subprocess.run(args + ["--policy.visual_readout=patches", "--policy.preload_encoded=true",
+    preloaded = subprocess.run(args + ["--policy.readout.type=patches", "--policy.preload_encoded=true",
                                        f"--output_dir={tmp_path / 'preloaded'}"],
                                capture_output=True, text=True, timeout=600)
     assert preloaded.returncode == 0, preloaded.stderr[-3000:]
     # Images alone: only the action is normalized at load (LeRobot's pipeline still needs an observation).
-    images_only = subprocess.run(args + ["--policy.visual_readout=patches", "--policy.preload_encoded=true",
+    images_only = subprocess.run(args + ["--policy.readout.type=patches", "--policy.preload_encoded=true",
                                          "--policy.use_proprio=false", f"--output_dir={tmp_path / 'images_only'}"],
                                  capture_output=True, text=True, timeout=600)
     assert images_only.returncode == 0, images_only.stderr[-3000:]
@@ -150,8 +151,9 @@ def test_a_head_on_two_encoded_cameras_reads_both_and_runs_on_their_frames(encod
     res = encode(encoder_ckpt, tmp_path / "two", tmp_path / "enc", "--cameras=top,side")
     assert res.returncode == 0, res.stderr[-3000:]
     run = subprocess.run([cli("lerobot-train"), "--policy.type=psg_jepa", f"--policy.encoder_path={encoder_ckpt}",
-                          "--policy.freeze_encoder=true", "--policy.preload_encoded=true", "--policy.head_hidden_dim=32",
-                          "--policy.chunk_size=4", "--policy.n_action_steps=1", "--policy.temporal_ensemble_coeff=0.01",
+                          "--policy.freeze_encoder=true", "--policy.preload_encoded=true",
+                          "--policy.head.hidden_dim=32", "--policy.chunk_size=4", "--policy.n_action_steps=1",
+                          "--policy.temporal_ensemble_coeff=0.01",
                           f"--dataset.repo_id={REPO_ID}", f"--dataset.root={tmp_path / 'enc'}", "--steps=2",
                           "--batch_size=4", "--num_workers=0", "--policy.device=cpu", "--wandb.enable=false",
                           "--save_freq=2", f"--output_dir={tmp_path / 'run'}"], capture_output=True, text=True,

@@ -11,7 +11,7 @@ import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_psg.errors import PSGConfigError
-from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
+from lerobot_psg.policy.configuration_psg_jepa import HeadSpec, PSGJEPAConfig, ReadoutSpec
 from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 
 CAM, ENV = "observation.images.top", "observation.environment_state"
@@ -26,7 +26,7 @@ def make_config(recorded=True, **kwargs) -> PSGJEPAConfig:
     if not {"use_env_state", "estimate_env_state", "head_reads_visual"} & set(kwargs):
         kwargs.setdefault("env_state", "estimate+visual")
     return PSGJEPAConfig(input_features=inputs, output_features={"action": PolicyFeature(type=FeatureType.ACTION,
-                         shape=(A,))}, device="cpu", model_size="tiny", head_hidden_dim=32, chunk_size=4,
+                         shape=(A,))}, device="cpu", model_size="tiny", head=HeadSpec(hidden_dim=32), chunk_size=4,
                          n_action_steps=4, **kwargs)
 
 
@@ -115,7 +115,7 @@ def test_lerobot_train_logs_the_estimate_loss_and_lerobot_eval_runs_without_env_
     common = ["--policy.device=cpu"]
     res = subprocess.run([cli("lerobot-train"), "--policy.type=psg_jepa", "--policy.model_size=tiny",
                           "--policy.env_state=estimate",
-                          "--policy.head_hidden_dim=32", "--policy.chunk_size=4", "--policy.n_action_steps=4",
+                          "--policy.head.hidden_dim=32", "--policy.chunk_size=4", "--policy.n_action_steps=4",
                           "--dataset.repo_id=local/aloha_transfer_cube", f"--dataset.root={root}", "--steps=3",
                           "--batch_size=4", "--num_workers=0", "--log_freq=1", f"--output_dir={tmp_path / 'p'}",
                           *common, "--wandb.enable=false"], capture_output=True, text=True, timeout=600)
@@ -134,9 +134,9 @@ def test_lerobot_train_logs_the_estimate_loss_and_lerobot_eval_runs_without_env_
 
 
 def test_the_pixels_readout_gives_the_estimator_a_normalized_thumbnail_of_each_frame():
-    """visual_readout=cls_pixels: per frame the latent, then the frame area-averaged to thumbnail_size^2 per channel
+    """readout.type=cls_pixels: per frame the latent, then the frame area-averaged to thumbnail_size^2 per channel
     and normalized like the encoder's input; the estimator reads both, the bottlenecked head neither."""
-    policy = PSGJEPAPolicy(make_config(env_state="estimate", visual_readout="cls_pixels", thumbnail_size=2))
+    policy = PSGJEPAPolicy(make_config(env_state="estimate", readout=ReadoutSpec(type="cls_pixels", thumbnail_size=2)))
     frames = torch.rand(3, 2, 3, H, W)
     visual = policy.model.encode([frames])  # (B, cameras, 2, latent + 3 * 2 * 2)
     enc = policy.model.encoder
@@ -147,7 +147,7 @@ def test_the_pixels_readout_gives_the_estimator_a_normalized_thumbnail_of_each_f
     assert torch.allclose(thumb[:, 0, 0], expected, atol=1e-5)
     assert policy.model.env_state_estimator.net[1].in_features == 2 * (enc.latent_dim + 12)
     with pytest.raises(PSGConfigError, match="thumbnail_size"):
-        make_config(visual_readout="cls_pixels", thumbnail_size=0)
+        make_config(readout=ReadoutSpec(type="cls_pixels", thumbnail_size=0))
 
 
 @pytest.mark.parametrize("aliases, expected", [

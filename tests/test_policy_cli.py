@@ -37,7 +37,7 @@ def trained(aloha_dataset, tmp_path_factory):
     run(cli("lerobot-train"), "--policy.type=psg_world_model", "--policy.model_size=tiny", "--policy.frameskip=2",
         "--policy.sigreg_num_proj=32", *data, f"--output_dir={runs / 'wm'}", "--steps=2", *COMMON)
     res = run(cli("lerobot-train"), "--policy.type=psg_jepa", f"--policy.encoder_path={runs / 'wm'}",
-              "--policy.head_hidden_dim=64", "--policy.chunk_size=4", "--policy.n_action_steps=4", *data,
+              "--policy.head.hidden_dim=64", "--policy.chunk_size=4", "--policy.n_action_steps=4", *data,
               f"--output_dir={runs / 'policy'}", "--steps=4", "--save_freq=2", *COMMON)
     return runs, res
 
@@ -108,7 +108,7 @@ def test_a_new_encoder_path_on_a_policy_checkpoint_stops_lerobot_train(trained, 
 
 
 def test_task_conditioning_through_lerobot_train(tmp_path):
-    """condition_on_task via the CLI: lerobot-train reads the task list of a two-task dataset; the reloaded policy
+    """task.condition via the CLI: lerobot-train reads the task list of a two-task dataset; the reloaded policy
     acts differently per task string and rejects a task it was not trained on."""
     import torch
     from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
@@ -118,12 +118,12 @@ def test_task_conditioning_through_lerobot_train(tmp_path):
     tasks = ["reach to the left", "reach to the right"]
     root = tmp_path / "two_tasks"
     make_synthetic_dataset(root, num_episodes=4, length=20, tasks=tuple(tasks))
-    run(cli("lerobot-train"), "--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.condition_on_task=true",
-        "--policy.head_hidden_dim=32", "--policy.chunk_size=2", "--policy.n_action_steps=2",
+    run(cli("lerobot-train"), "--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.task.condition=true",
+        "--policy.head.hidden_dim=32", "--policy.chunk_size=2", "--policy.n_action_steps=2",
         "--dataset.repo_id=local/synthetic_arm", f"--dataset.root={root}", f"--output_dir={tmp_path / 'policy'}",
         "--steps=2", *COMMON)
     ckpt = tmp_path / "policy/checkpoints/last/pretrained_model"
-    assert sorted(json.loads((ckpt / "config.json").read_text())["task_names"]) == tasks
+    assert sorted(json.loads((ckpt / "config.json").read_text())["task"]["names"]) == tasks
 
     policy = PSGJEPAPolicy.from_pretrained(ckpt)
     obs = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.state": torch.zeros(1, 2)}
@@ -136,8 +136,8 @@ def test_task_conditioning_through_lerobot_train(tmp_path):
 def test_task_conditioned_policy_gets_the_env_task_in_lerobot_eval(aloha_dataset, tmp_path):
     """lerobot-eval passes the env's task_description as the batch's task; it is the string the recorder wrote."""
     data = ["--dataset.repo_id=local/aloha_transfer_cube", f"--dataset.root={aloha_dataset}"]
-    run(cli("lerobot-train"), "--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.condition_on_task=true",
-        "--policy.head_hidden_dim=32", "--policy.chunk_size=2", "--policy.n_action_steps=2", *data,
+    run(cli("lerobot-train"), "--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.task.condition=true",
+        "--policy.head.hidden_dim=32", "--policy.chunk_size=2", "--policy.n_action_steps=2", *data,
         f"--output_dir={tmp_path / 'policy'}", "--steps=1", *COMMON)
     out = tmp_path / "eval"
     run(cli("lerobot-eval"), f"--policy.path={tmp_path / 'policy/checkpoints/last/pretrained_model'}",

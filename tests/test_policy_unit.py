@@ -12,7 +12,7 @@ from lerobot.optim.optimizers import AdamWConfig
 from safetensors.torch import load_file
 
 from lerobot_psg.errors import PSGConfigError
-from lerobot_psg.policy.configuration_psg_jepa import EncoderSpec, PSGJEPAConfig
+from lerobot_psg.policy.configuration_psg_jepa import EncoderSpec, HeadSpec, PSGJEPAConfig, ReadoutSpec, TaskSpec
 from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 from lerobot_psg.policy.processor_psg_jepa import make_psg_jepa_pre_post_processors
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
@@ -35,7 +35,7 @@ def make_config(**kwargs) -> PSGJEPAConfig:
     state = kwargs.pop("state", True)
     inputs, outputs = features(cameras, channels, state)
     kwargs.setdefault("model_size", "tiny")
-    kwargs.setdefault("head_hidden_dim", 64)
+    kwargs.setdefault("head", HeadSpec(hidden_dim=64))
     return PSGJEPAConfig(input_features=inputs, output_features=outputs, device="cpu", **kwargs)
 
 
@@ -128,7 +128,7 @@ def test_larger_frames_are_area_averaged_to_the_training_size_before_the_encoder
     its area average at the training size: the same chunk as that average fed directly; without the option it
     reaches the encoder as it is."""
     torch.manual_seed(0)
-    policy = PSGJEPAPolicy(make_config(visual_readout="cls_pixels", thumbnail_size=4, chunk_size=1,
+    policy = PSGJEPAPolicy(make_config(readout=ReadoutSpec(type="cls_pixels", thumbnail_size=4), chunk_size=1,
                                        n_action_steps=1)).eval()
     large = frames(batch=1, h=4 * H, w=4 * W)
     small = {**large, CAM: torch.nn.functional.interpolate(large[CAM], size=(H, W), mode="area")}
@@ -151,11 +151,11 @@ def test_two_cameras_share_one_encoder():
     obs = {CAM: torch.rand(2, 3, H, W), cams[1]: torch.rand(2, 3, 12, 16), "observation.state": torch.randn(2, S)}
     assert policy.predict_action_chunk(obs).shape == (2, 8, A)
     latent = policy.model.encoder.latent_dim
-    assert policy.model.head.input[0].normalized_shape == (2 * 2 * latent + policy.config.proprio_hidden_dim,)
+    assert policy.model.head.input[0].normalized_shape == (2 * 2 * latent + policy.config.head.proprio_hidden_dim,)
 
 
 def test_task_conditioning():
-    policy = PSGJEPAPolicy(make_config(condition_on_task=True, task_names=["pick", "place"]))
+    policy = PSGJEPAPolicy(make_config(task=TaskSpec(condition=True, names=["pick", "place"])))
     obs = {**frames(), "task": ["pick", "place"]}
     a, b = policy.predict_action_chunk(obs)
     obs["task"] = ["pick", "pick"]
@@ -252,10 +252,41 @@ def test_a_checkpoint_with_the_flat_encoder_geometry_loads(encoder_ckpt, tmp_pat
     assert torch.equal(reloaded.predict_action_chunk(obs), policy.predict_action_chunk(obs))
 
 
+def test_a_checkpoint_with_the_flat_readout_head_and_task_settings_loads(tmp_path):
+    """config.json files written before `readout`, `head` and `task` were nested specs hold their values as flat keys
+    (visual_readout, ..., head_hidden_dim, ..., condition_on_task, task_names, task_embed_dim); they load into the
+    specs, a checkpoint saved now has them there only, and a value given in the new spelling on top of such a file
+    wins over its flat key (as `--policy.path=<old checkpoint> --policy.head.dropout=...` gives it)."""
+    config = make_config(readout=ReadoutSpec(type="patches", queries=3, value_dim=4),
+                         head=HeadSpec(hidden_dim=48, num_blocks=2, dropout=0.1, proprio_hidden_dim=32),
+                         task=TaskSpec(condition=True, names=["pick", "place"], embed_dim=8))
+    policy = PSGJEPAPolicy(config).eval()
+    policy.save_pretrained(tmp_path)
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["readout"] == {"type": "patches", "queries": 3, "value_dim": 4, "thumbnail_size": 32}
+    assert saved["head"] == {"hidden_dim": 48, "num_blocks": 2, "dropout": 0.1, "proprio_hidden_dim": 32}
+    assert saved["task"] == {"condition": True, "names": ["pick", "place"], "embed_dim": 8}
+    assert not {"visual_readout", "thumbnail_size", "head_hidden_dim", "condition_on_task", "task_names"} & set(saved)
+    for group in ("readout", "head", "task"):
+        del saved[group]
+    saved.update(visual_readout="patches", readout_queries=3, readout_value_dim=4, thumbnail_size=32,
+                 head_hidden_dim=48, head_num_blocks=2, head_dropout=0.1, proprio_hidden_dim=32,
+                 condition_on_task=True, task_names=["pick", "place"], task_embed_dim=8)
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    reloaded = PSGJEPAPolicy.from_pretrained(tmp_path)
+    assert (reloaded.config.readout, reloaded.config.head, reloaded.config.task) == \
+        (config.readout, config.head, config.task)
+    assert reloaded.config.visual_readout is reloaded.config.head_hidden_dim is reloaded.config.task_names is None
+    obs = {**frames(), "task": ["pick", "place"]}
+    assert torch.equal(reloaded.predict_action_chunk(obs), policy.predict_action_chunk(obs))
+    overridden = PSGJEPAConfig.from_pretrained(tmp_path, cli_overrides=["--head.dropout=0.2", "--head_num_blocks=3"])
+    assert (overridden.head.dropout, overridden.head.num_blocks, overridden.head.hidden_dim) == (0.2, 3, 48)
+
+
 def test_reload_refuses_weights_that_do_not_fit(tmp_path):
-    PSGJEPAPolicy(make_config(head_hidden_dim=64)).save_pretrained(tmp_path / "a")
+    PSGJEPAPolicy(make_config(head=HeadSpec(hidden_dim=64))).save_pretrained(tmp_path / "a")
     config = PSGJEPAConfig.from_pretrained(tmp_path / "a")
-    config.head_num_blocks = 2  # weights of 4 blocks, config of 2
+    config.head.num_blocks = 2  # weights of 4 blocks, config of 2
     with pytest.raises(ValueError, match="does not fit this psg_jepa config"):
         PSGJEPAPolicy.from_pretrained(tmp_path / "a", config=config)
 
@@ -438,7 +469,7 @@ def test_error_bad_chunk_settings():
 
 # --- inputs beyond the CLS latent: patch readout, true state ---------------------------------------------------
 def test_patch_readout_reads_where_things_are_and_keeps_the_latent():
-    policy = PSGJEPAPolicy(make_config(visual_readout="patches", readout_queries=3, readout_value_dim=4))
+    policy = PSGJEPAPolicy(make_config(readout=ReadoutSpec(type="patches", queries=3, value_dim=4)))
     assert policy.predict_action_chunk(frames(batch=3)).shape == (3, 8, A)
     # The readout's coordinates are a soft-argmax: a query that attends to one patch returns that patch's place.
     pool = policy.model.readout
@@ -461,7 +492,7 @@ def test_a_state_only_policy_has_no_encoder_and_needs_its_inputs():
     inputs, outputs = features()
     inputs["observation.environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(7,))
     cfg = PSGJEPAConfig(input_features=inputs, output_features=outputs, device="cpu", camera_keys=[],
-                        env_state="input", head_hidden_dim=32)
+                        env_state="input", head=HeadSpec(hidden_dim=32))
     policy = PSGJEPAPolicy(cfg)
     assert policy.model.encoder is None
     obs = {"observation.state": torch.randn(2, S), "observation.environment_state": torch.randn(2, 7)}
@@ -480,7 +511,7 @@ def test_a_state_only_policy_has_no_encoder_and_needs_its_inputs():
 
 def test_an_unknown_visual_readout_is_refused():
     with pytest.raises(PSGConfigError, match="patches"):
-        make_config(visual_readout="spatial")
+        make_config(readout=ReadoutSpec(type="spatial"))
 
 
 def test_temporal_ensembling_averages_every_prediction_for_a_step():

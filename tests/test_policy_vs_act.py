@@ -256,7 +256,7 @@ def test_a_readout_run_reuses_the_encoder_of_the_preset_run(tmp_path, monkeypatc
     assert [Path(c[0]).name for c in commands] == ["lerobot-psg-encode", "lerobot-train"]  # no pretraining
     assert f"--encoder={encoder}" in commands[0] and "--visual_readout=cls" in commands[0]
     assert not any(c.startswith("--thumbnail_size") for c in commands[0])
-    assert "--policy.visual_readout=cls" in commands[1] and f"--policy.encoder_path={encoder}" in commands[1]
+    assert "--policy.readout.type=cls" in commands[1] and f"--policy.encoder_path={encoder}" in commands[1]
     assert res["seconds"] == {"pretrain": 600.0, "encode": 5.0, "train": 5.0} and res["readout"] == "cls"
 
 

@@ -8,7 +8,8 @@ import draccus
 import pytest
 
 from lerobot_psg.errors import PSGConfigError
-from lerobot_psg.policy.configuration_psg_jepa import ENV_STATE_ALIASES, PSGJEPAConfig
+from lerobot_psg.policy.configuration_psg_jepa import (DEPRECATED_FLAT_KEYS, ENV_STATE_ALIASES, HeadSpec,
+                                                    PSGJEPAConfig, ReadoutSpec, TaskSpec)
 from lerobot_psg.policy.encoded_dataset import readout_flags
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
 from lerobot_psg.recipe import check_preset, env_state_of, preset_needs, reads_object_labels
@@ -34,6 +35,8 @@ def test_preset_flags_parse_into_the_configs(preset):
     assert env_state_of(p["train"]) == policy.env_state  # the recipe reads the flags as the config does
     deprecated = [f for f in p["train"] if f.split("=")[0].removeprefix("--policy.") in ENV_STATE_ALIASES]
     assert not deprecated, f"{preset.name}: {deprecated} are deprecated, say it with --policy.env_state"
+    flat = [f for f in p["train"] if f.split("=")[0].removeprefix("--policy.") in DEPRECATED_FLAT_KEYS]
+    assert not flat, f"{preset.name}: {flat} are deprecated, spell them --policy.readout.*, .head.* or .task.*"
     for flag in p["train"] + p["pretrain"]:
         assert flag.startswith("--") and "=" in flag, f"{preset.name}: {flag!r} is not --name=value"
 
@@ -41,6 +44,34 @@ def test_preset_flags_parse_into_the_configs(preset):
 def test_a_misspelled_field_fails_to_parse():
     with pytest.raises(SystemExit):  # draccus's argparse: "unrecognized arguments"
         draccus.parse(config_class=PSGJEPAConfig, args=["--estimate_env_stat=true"])
+
+
+def test_the_nested_policy_settings_parse_as_lerobot_train_parses_them():
+    """`--policy.readout.*`, `--policy.head.*` and `--policy.task.*` through draccus from lerobot-train's own config
+    class; the deprecated flat flags give the same config, and a nested flag wins over a flat one that contradicts
+    it."""
+    from lerobot.configs.train import TrainPipelineConfig
+
+    def parsed(*flags):
+        return draccus.parse(TrainPipelineConfig, args=["--policy.type=psg_jepa", "--dataset.repo_id=local/x",
+                                                        "--policy.model_size=tiny", *flags]).policy
+
+    new = parsed("--policy.readout.type=cls_pixels", "--policy.readout.thumbnail_size=8", "--policy.readout.queries=3",
+                 "--policy.readout.value_dim=4", "--policy.head.hidden_dim=64", "--policy.head.num_blocks=2",
+                 "--policy.head.dropout=0.1", "--policy.head.proprio_hidden_dim=32", "--policy.task.condition=true",
+                 "--policy.task.names=[pick,place]", "--policy.task.embed_dim=8")
+    assert isinstance(new, PSGJEPAConfig)
+    assert new.readout == ReadoutSpec(type="cls_pixels", queries=3, value_dim=4, thumbnail_size=8)
+    assert new.head == HeadSpec(hidden_dim=64, num_blocks=2, dropout=0.1, proprio_hidden_dim=32)
+    assert new.task == TaskSpec(condition=True, names=["pick", "place"], embed_dim=8)
+    old = parsed("--policy.visual_readout=cls_pixels", "--policy.thumbnail_size=8", "--policy.readout_queries=3",
+                 "--policy.readout_value_dim=4", "--policy.head_hidden_dim=64", "--policy.head_num_blocks=2",
+                 "--policy.head_dropout=0.1", "--policy.proprio_hidden_dim=32", "--policy.condition_on_task=true",
+                 "--policy.task_names=[pick,place]", "--policy.task_embed_dim=8")
+    assert (old.readout, old.head, old.task) == (new.readout, new.head, new.task)
+    assert parsed("--policy.head.hidden_dim=64", "--policy.head_hidden_dim=32").head.hidden_dim == 64
+    with pytest.raises(PSGConfigError, match=r"unknown --policy.readout.type 'spatial'; choose one of cls, patches"):
+        draccus.parse(config_class=PSGJEPAConfig, args=["--readout.type=spatial"])
 
 
 def example_module():
@@ -62,7 +93,7 @@ def test_a_fact_stated_twice_is_refused_before_anything_runs():
     preset = json.loads(PRESETS[0].read_text())
     preset.setdefault("encode", {"visual_readout": "cls"})
     with pytest.raises(SystemExit, match="repeats the 'encode' section"):
-        check_preset({**preset, "train": [*preset["train"], "--policy.visual_readout=cls"]}, "p.json")
+        check_preset({**preset, "train": [*preset["train"], "--policy.readout.type=cls"]}, "p.json")
     for restated in ("--env.cheap_shading=false", "--env.render_height=480"):
         with pytest.raises(SystemExit, match="restates how the demos were rendered"):
             check_preset({**preset, "eval": [*preset["eval"], restated]}, "p.json")
@@ -121,7 +152,7 @@ def test_aloha_fast_evaluates_in_the_shading_the_demos_were_recorded_in(tmp_path
 def test_the_encode_section_states_the_cameras_the_head_reads():
     encode_args, policy_args = readout_flags({"visual_readout": "cls", "cameras": ["top", "right_wrist"]})
     assert encode_args == ["--visual_readout=cls", "--cameras=top,right_wrist"]
-    assert policy_args == ["--policy.visual_readout=cls"]  # the head reads every camera the encoded dataset has
-    assert readout_flags({"visual_readout": "cls"}) == (["--visual_readout=cls"], ["--policy.visual_readout=cls"])
+    assert policy_args == ["--policy.readout.type=cls"]  # the head reads every camera the encoded dataset has
+    assert readout_flags({"visual_readout": "cls"}) == (["--visual_readout=cls"], ["--policy.readout.type=cls"])
     wrist = json.loads((PRESETS[0].parent / "aloha_transfer_cube_frozen_wrist.json").read_text())
     assert wrist["encode"]["cameras"] == wrist["record"]["cameras"] == ["top", "right_wrist"]

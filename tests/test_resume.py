@@ -16,7 +16,7 @@ What is compared, and why it can be exact (docs/resume.md has the sources):
   keeps the sampler's own epoch (lerobot_psg/resume_data_order.py), so a kill after the first epoch resumes exactly.
   Both datasets here have a partial last batch and the resumed part crosses epoch boundaries.
 - RNG: the pretraining stage draws SIGReg projections and predictor dropout (0.1) at every step; the policy run sets
-  head_dropout=0.1 (its default is 0, i.e. no randomness at all). LeRobot restores the global RNGs on resume, but the
+  head.dropout=0.1 (its default is 0, i.e. no randomness at all). LeRobot restores the global RNGs on resume, but the
   DataLoader iterator it then creates draws its base seed from the global torch RNG at the resumed step, which the
   uninterrupted run did not do there; the policies therefore draw their training randomness from their own
   (seed, step) stream, saved with the checkpoint (lerobot_psg/training_rng.py). Without it the sigreg term differs
@@ -48,8 +48,8 @@ COMMON = ["--dataset.repo_id=local/synthetic_arm", f"--steps={STEPS}", f"--save_
           "--num_workers=0", "--policy.device=cpu", "--wandb.enable=false", "--log_freq=1", "--seed=7"]
 WORLD_MODEL = ["--policy.type=psg_world_model", "--policy.model_size=tiny", "--policy.frameskip=2",
                "--policy.sigreg_num_proj=64"]  # predictor_dropout keeps its default 0.1
-POLICY = ["--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.head_hidden_dim=32", "--policy.chunk_size=2",
-          "--policy.n_action_steps=2", "--policy.head_dropout=0.1"]
+POLICY = ["--policy.type=psg_jepa", "--policy.model_size=tiny", "--policy.head.hidden_dim=32", "--policy.chunk_size=2",
+          "--policy.n_action_steps=2", "--policy.head.dropout=0.1"]
 TIMING = re.compile(r" (updt_s|data_s|smp/s):\S+")
 
 

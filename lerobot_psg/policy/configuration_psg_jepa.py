@@ -28,7 +28,7 @@ from lerobot_psg.world_model.config import (ENCODER_GEOMETRY_FIELDS, IMAGENET_ME
                                             WorldModelConfig)
 
 logger = logging.getLogger(__name__)
-VISUAL_READOUTS = tuple(READOUTS)  # --policy.visual_readout's choices (lerobot_psg/policy/readout.py)
+VISUAL_READOUTS = tuple(READOUTS)  # --policy.readout.type's choices (lerobot_psg/policy/readout.py)
 ENV_STATES = ("none", "input", "estimate", "estimate+visual")  # --policy.env_state's choices
 # The deprecated flags that env_state replaces, and the value each stands for when it is given as true (false: not
 # that value).
@@ -82,6 +82,43 @@ class EncoderSpec:
                                 image_std=tuple(self.image_std))
 
 
+@dataclass
+class ReadoutSpec:
+    """What the head reads of the encoder per frame (`--policy.readout.<name>`; lerobot_psg/policy/readout.py).
+    `build()` gives the `Readout` that the model encodes and decodes through."""
+
+    type: str = "cls"  # cls, patches or cls_pixels (VISUAL_READOUTS)
+    queries: int = 16  # "patches": learned attention queries over the patch tokens
+    value_dim: int = 64  # "patches": values per query
+    thumbnail_size: int = 32  # "cls_pixels": the thumbnail's side in pixels
+
+    def build(self) -> Readout:
+        """The readout `type` with the settings it takes (the others are ignored); an unknown type, or a setting it
+        cannot take, raises PSGConfigError."""
+        return make_readout(self.type, self.thumbnail_size, self.queries, self.value_dim,
+                            flag="--policy.readout.type")
+
+
+@dataclass
+class HeadSpec:
+    """The action head's architecture (`--policy.head.<name>`): OpenVLA-OFT's L1 regression head, a residual MLP that
+    gives a whole chunk in one forward pass, and the projectors of the vector inputs it reads."""
+
+    hidden_dim: int = 1024
+    num_blocks: int = 4
+    dropout: float = 0.0
+    proprio_hidden_dim: int = 256  # output size of the robot state's projector (and of the env state's)
+
+
+@dataclass
+class TaskSpec:
+    """Conditioning on the task string (`--policy.task.<name>`), for multi-task datasets."""
+
+    condition: bool = False  # read the task through a learned embedding
+    names: list[str] | None = None  # the known tasks: filled from the dataset's task list when condition
+    embed_dim: int = 64
+
+
 class _FlatEncoderKey:
     """config.json files written before `encoder` was one nested spec hold its values as flat keys (`embed_dim`, ...,
     `encoder_camera`). Each is a field that the CLI does not offer (init=False) and that reads None: draccus sets it
@@ -100,6 +137,60 @@ class _FlatEncoderKey:
 
 def _flat_encoder_key(spec_name: str):
     return field(default=_FlatEncoderKey(spec_name), init=False, repr=False, compare=False)
+
+
+# The flat fields that `readout`, `head` and `task` replace: deprecated name -> (group, name in the group's spec).
+DEPRECATED_FLAT_KEYS = {
+    "visual_readout": ("readout", "type"), "readout_queries": ("readout", "queries"),
+    "readout_value_dim": ("readout", "value_dim"), "thumbnail_size": ("readout", "thumbnail_size"),
+    "head_hidden_dim": ("head", "hidden_dim"), "head_num_blocks": ("head", "num_blocks"),
+    "head_dropout": ("head", "dropout"), "proprio_hidden_dim": ("head", "proprio_hidden_dim"),
+    "condition_on_task": ("task", "condition"), "task_names": ("task", "names"),
+    "task_embed_dim": ("task", "embed_dim"),
+}
+
+
+class _DeprecatedFlatKey:
+    """A deprecated flat field (DEPRECATED_FLAT_KEYS) that `readout`, `head` or `task` replaced. Unlike
+    _FlatEncoderKey it is an init field, so the old spelling still works as a flag (`--policy.head_hidden_dim=64`),
+    a keyword argument, and a key of config.json files written before (all set it in __init__, before validation).
+    It always reads None, so a config saves its value once, in the nested spec. A value given goes into the spec,
+    unless the spec already holds another value than its default (the new spelling, e.g. a flag given on top of an
+    older checkpoint's config.json): that one is kept. __post_init__ logs what was read."""
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.flat_name = name
+        self.group, self.spec_name = DEPRECATED_FLAT_KEYS[name]
+
+    def __get__(self, obj, owner=None):
+        return None
+
+    def __set__(self, obj, value) -> None:
+        if value is None:
+            return
+        spec = getattr(obj, self.group)
+        current, default = getattr(spec, self.spec_name), getattr(type(spec)(), self.spec_name)
+        new = f"--policy.{self.group}.{self.spec_name}"
+        kept = current != default and current != value
+        if not kept:
+            setattr(spec, self.spec_name, value)
+        note = (f"{self.flat_name}={_as_flag(value)} ignored ({new}={_as_flag(current)} is given)" if kept
+                else f"{self.flat_name}={_as_flag(value)} as {new}={_as_flag(value)}")
+        if obj.__dict__.get("_initialized"):
+            _warn_deprecated_flat_keys([note])
+        else:  # in __init__: __post_init__ logs them together
+            obj.__dict__.setdefault("_deprecated_read", []).append(note)
+
+
+def _as_flag(value) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    return f"[{','.join(map(str, value))}]" if isinstance(value, list) else str(value)
+
+
+def _warn_deprecated_flat_keys(notes: list[str]) -> None:
+    logger.warning("deprecated psg_jepa settings (flags, or an older config.json): %s. Their spellings now are "
+                   "--policy.readout.*, --policy.head.* and --policy.task.*", "; ".join(notes))
 
 
 def _env_state_of(use_env_state: bool = False, estimate_env_state: bool = False, head_reads_visual: bool = True) -> str:
@@ -164,12 +255,12 @@ class PSGJEPAConfig(PreTrainedConfig):
             step its latents were trained to predict across), or 5 without a checkpoint.
         camera_keys: cameras fed to the encoder. None: every camera of the dataset; []: none (a policy on state
             only, e.g. the true-state ceiling with env_state=input).
-        visual_readout: what of the encoder the head reads per frame (lerobot_psg/policy/readout.py). "cls": the
-            world model's latent z (the projected CLS token). "patches": z plus a spatial attention readout of the
-            ViT's patch tokens (`readout_queries` learned queries of `readout_value_dim` values, each also giving the
-            image position it attends to). "cls_pixels": z plus the frame itself area-averaged to `thumbnail_size` x
-            `thumbnail_size` (normalized like the encoder's input).
-        thumbnail_size: the thumbnail's side for visual_readout="cls_pixels".
+        readout: what of the encoder the head reads per frame (`ReadoutSpec`, lerobot_psg/policy/readout.py).
+            `readout.type`: "cls", the world model's latent z (the projected CLS token); "patches", z plus a spatial
+            attention readout of the ViT's patch tokens (`readout.queries` learned queries of `readout.value_dim`
+            values, each also giving the image position it attends to); "cls_pixels", z plus the frame itself
+            area-averaged to `readout.thumbnail_size` x `readout.thumbnail_size` (normalized like the encoder's
+            input). `readout.build()` gives the `Readout` object.
         match_training_frame_size: a camera frame of another size than the training frames (the camera's
             input_features shape), e.g. LeRobot's stock aloha env's 480x640 where the demos were 72x96, is first
             area-averaged (or, larger, bilinearly resized) to the training size, so that it reaches the encoder and
@@ -194,7 +285,13 @@ class PSGJEPAConfig(PreTrainedConfig):
             env_state=input; estimate_env_state=true is "estimate+visual", or "estimate" with
             head_reads_visual=false. One that contradicts another, or a given env_state, is refused.
         allow_encoder_camera_mismatch: use an encoder pretrained on a camera that this policy does not see.
+        use_proprio: read `observation.state` (through a projector of `head.proprio_hidden_dim` outputs).
+        task: conditioning on the task string (`TaskSpec`): `task.condition` reads it through a learned embedding of
+            `task.embed_dim`; `task.names`, the known tasks, is filled from the dataset's task list.
         chunk_size / n_action_steps: actions predicted per query / executed open-loop before the next query.
+        head: the action head's architecture (`HeadSpec`): `head.hidden_dim`, `head.num_blocks` residual blocks,
+            `head.dropout`, and `head.proprio_hidden_dim`, the output size of the robot state's (and the env
+            state's) projector.
         temporal_ensemble_coeff: ACT's temporal ensembling (None: off). A chunk is predicted at every step and
             each executed action is the exp(-coeff * i)-weighted mean of every prediction made for that step
             (i = 0 the oldest; ACT uses 0.01). Needs n_action_steps=1.
@@ -202,6 +299,11 @@ class PSGJEPAConfig(PreTrainedConfig):
             into memory once and build every training window (earlier frame, action chunk, padding) from them by
             frame index. The dataset then returns one row per sample instead of LeRobot's per-key window queries
             (about 7 ms per key and sample: a step at batch 64 took about a second). Same batches, same loss.
+        visual_readout, readout_queries, readout_value_dim, thumbnail_size; head_hidden_dim, head_num_blocks,
+        head_dropout, proprio_hidden_dim; condition_on_task, task_names, task_embed_dim: deprecated flat spellings of
+            `readout.type`, `readout.queries`, ...; `head.hidden_dim`, ...; `task.condition`, `task.names`,
+            `task.embed_dim` (DEPRECATED_FLAT_KEYS), still read from flags and from config.json files written
+            before (a value given in the nested spec, other than its default, wins). They always read None.
     """
 
     # Encoder
@@ -218,24 +320,16 @@ class PSGJEPAConfig(PreTrainedConfig):
     camera_keys: list[str] | None = None
     frame_gap: int | None = None
     use_proprio: bool = True
-    proprio_hidden_dim: int = 256
     env_state: str = "none"
     env_state_loss_weight: float = 1.0
-    visual_readout: str = "cls"
-    readout_queries: int = 16
-    readout_value_dim: int = 64
-    thumbnail_size: int = 32
+    readout: ReadoutSpec = field(default_factory=ReadoutSpec)
     match_training_frame_size: bool = True
-    condition_on_task: bool = False
-    task_names: list[str] | None = None  # filled from the dataset's task list when condition_on_task
-    task_embed_dim: int = 64
+    task: TaskSpec = field(default_factory=TaskSpec)
 
     # Head (OpenVLA-OFT's L1 regression head: residual MLP, one forward pass per chunk)
     chunk_size: int = 8
     n_action_steps: int = 8
-    head_hidden_dim: int = 1024
-    head_num_blocks: int = 4
-    head_dropout: float = 0.0
+    head: HeadSpec = field(default_factory=HeadSpec)
     temporal_ensemble_coeff: float | None = None
 
     # Training data
@@ -257,6 +351,20 @@ class PSGJEPAConfig(PreTrainedConfig):
     estimate_env_state: bool | None = None
     head_reads_visual: bool | None = None
 
+    # Deprecated: the flat fields that readout, head and task replace (see _DeprecatedFlatKey); they read None.
+    # After every other field, so that __init__ has set the nested specs when it sets these.
+    visual_readout: str | None = _DeprecatedFlatKey()
+    readout_queries: int | None = _DeprecatedFlatKey()
+    readout_value_dim: int | None = _DeprecatedFlatKey()
+    thumbnail_size: int | None = _DeprecatedFlatKey()
+    head_hidden_dim: int | None = _DeprecatedFlatKey()
+    head_num_blocks: int | None = _DeprecatedFlatKey()
+    head_dropout: float | None = _DeprecatedFlatKey()
+    proprio_hidden_dim: int | None = _DeprecatedFlatKey()
+    condition_on_task: bool | None = _DeprecatedFlatKey()
+    task_names: list[str] | None = _DeprecatedFlatKey()
+    task_embed_dim: int | None = _DeprecatedFlatKey()
+
     # Not settings: the flat keys of older config.json files, read into `encoder` (see _FlatEncoderKey).
     image_size: int | None = _flat_encoder_key("image_size")
     patch_size: int | None = _flat_encoder_key("patch_size")
@@ -271,6 +379,9 @@ class PSGJEPAConfig(PreTrainedConfig):
     def __post_init__(self):
         super().__post_init__()
         self._fold_env_state_aliases()
+        if self.__dict__.get("_deprecated_read"):
+            _warn_deprecated_flat_keys(self.__dict__.pop("_deprecated_read"))
+        self.__dict__["_initialized"] = True  # a deprecated flat key set from now on logs at once
         dataset_windows.install()  # windows for the cameras and the action only (see windowed_keys)
         resume_data_order.install()  # exact data order after a resume past the first epoch
         if self.encoder_path is None:
@@ -289,7 +400,7 @@ class PSGJEPAConfig(PreTrainedConfig):
             raise PSGConfigError(
                 f"n_action_steps ({self.n_action_steps}) must be between 1 and chunk_size ({self.chunk_size}): the "
                 "policy executes at most one predicted chunk per query.")
-        self.readout  # noqa: B018 (refuses an unknown visual_readout, or settings it cannot take)
+        self.readout.build()  # refuses an unknown readout.type, or settings it cannot take
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
             raise PSGConfigError(
                 f"temporal ensembling predicts a chunk at every step, so it needs --policy.n_action_steps=1 (got "
@@ -316,10 +427,11 @@ class PSGJEPAConfig(PreTrainedConfig):
                        self.env_state)
 
     def _save_pretrained(self, save_directory: Path) -> None:
-        # LeRobot's, without the flat encoder keys (they read None: the values are in `encoder`).
+        # LeRobot's, without the flat encoder keys and the deprecated flat keys (they read None: the values are in
+        # `encoder`, `readout`, `head` and `task`).
         encoded = draccus.encode(self, PreTrainedConfig)
         for f in fields(self):
-            if isinstance(f.default, _FlatEncoderKey):
+            if isinstance(f.default, _FlatEncoderKey) or f.name in DEPRECATED_FLAT_KEYS:
                 encoded.pop(f.name)
         with open(save_directory / CONFIG_NAME, "w") as f:
             json.dump(encoded, f, indent=4)
@@ -451,8 +563,3 @@ class PSGJEPAConfig(PreTrainedConfig):
     @property
     def image_channels(self) -> int | None:
         return self.input_features[self.cameras[0]].shape[0] if self.cameras else None
-
-    @property
-    def readout(self) -> Readout:
-        """What the head reads of the encoder per frame (`visual_readout`, with its settings)."""
-        return make_readout(self.visual_readout, self.thumbnail_size, self.readout_queries, self.readout_value_dim)

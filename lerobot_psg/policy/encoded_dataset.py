@@ -4,7 +4,7 @@ without decoding a video frame or running the ViT.
     lerobot-psg-encode --encoder=outputs/wm_psg --visual_readout=patches \\
         --dataset.repo_id=local/tc --dataset.root=data/tc --output_root=data/tc_encoded
     lerobot-train --policy.type=psg_jepa --policy.encoder_path=outputs/wm_psg --policy.freeze_encoder=true \\
-        --policy.visual_readout=patches --dataset.repo_id=local/tc_encoded --dataset.root=data/tc_encoded ...
+        --policy.readout.type=patches --dataset.repo_id=local/tc_encoded --dataset.root=data/tc_encoded ...
 
 The encoded dataset has every numeric feature and the episodes and tasks of its source, and, per camera, the
 encoder's output for each frame as `observation.encoded.<camera>` (the projected CLS latent for
@@ -59,15 +59,16 @@ def encode_table(encoder, readout: Readout, table, cameras: list[str], repo_id: 
 def readout_flags(encode: dict) -> tuple[list[str], list[str]]:
     """A pipeline preset's "encode" section (configs/policy/*.json: {"visual_readout": ..., ["thumbnail_size": N],
     ["cameras": [...]]}) -> (the lerobot-psg-encode flags, the lerobot-train --policy flags that train a head on that
-    encoding). The section is the one place a preset states its readout and, when the head reads more cameras than
-    the encoder was pretrained on, the cameras (the head then reads every encoded one)."""
+    encoding: --policy.readout.type, --policy.readout.thumbnail_size). The section is the one place a preset states
+    its readout and, when the head reads more cameras than the encoder was pretrained on, the cameras (the head then
+    reads every encoded one). Its keys are lerobot-psg-encode's flags (and the keys of meta/psg_encoded.json)."""
     readout = encode["visual_readout"]
-    encode_args, policy_args = [f"--visual_readout={readout}"], [f"--policy.visual_readout={readout}"]
+    encode_args, policy_args = [f"--visual_readout={readout}"], [f"--policy.readout.type={readout}"]
     if encode.get("cameras"):
         encode_args.append(f"--cameras={','.join(encode['cameras'])}")
     if "thumbnail_size" in encode:
         encode_args.append(f"--thumbnail_size={encode['thumbnail_size']}")
-        policy_args.append(f"--policy.thumbnail_size={encode['thumbnail_size']}")
+        policy_args.append(f"--policy.readout.thumbnail_size={encode['thumbnail_size']}")
     return encode_args, policy_args
 
 
@@ -145,10 +146,11 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="lerobot-psg-encode", description=__doc__.split("\n\n")[0])
     p.add_argument("--encoder", required=True, help="psg_world_model checkpoint (folder or Hub repo id)")
     p.add_argument("--visual_readout", default="cls",
-                   help="cls (the latent z), patches (the ViT tokens) or cls_pixels (z and a frame thumbnail)")
+                   help="cls (the latent z), patches (the ViT tokens) or cls_pixels (z and a frame thumbnail): "
+                        "the policy's --policy.readout.type")
     p.add_argument("--thumbnail_size", type=int, default=32,
                    help="with --visual_readout=cls_pixels: the thumbnail's side in pixels (the policy's "
-                        "--policy.thumbnail_size)")
+                        "--policy.readout.thumbnail_size)")
     p.add_argument("--dataset.repo_id", dest="repo_id", required=True)
     p.add_argument("--dataset.root", dest="root", default=None)
     p.add_argument("--dataset.episodes", dest="episodes", default=None, help="e.g. [0,1,2] (default: all)")

@@ -58,8 +58,8 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         self.config = config
         if dataset_meta is not None:
             _check_dataset_has_features(config, dataset_meta)
-            if config.condition_on_task and config.task_names is None:
-                config.task_names = [str(t) for t in dataset_meta.tasks.index]
+            if config.task.condition and config.task.names is None:
+                config.task.names = [str(t) for t in dataset_meta.tasks.index]
 
         pretrained_encoder = None
         if config.cameras and config.encoder_path is not None and load_encoder_weights:
@@ -251,7 +251,7 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         cfg = self.config
         visual, state, env_state, actions, is_pad = self._preloaded.windows(batch["index"], cfg.frame_gap,
                                                                            cfg.chunk_size)
-        task_ids = self._task_ids(batch.get("task"), len(actions), actions.device) if cfg.condition_on_task else None
+        task_ids = self._task_ids(batch.get("task"), len(actions), actions.device) if cfg.task.condition else None
         device = next(self.model.head.parameters()).device
         # No per-step NaN check of the inputs: PreloadedEncodedDataset checked every frame once, when it loaded.
         visual, state, env_state, actions, is_pad = [None if x is None else x.to(device)
@@ -290,7 +290,7 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
             if x.shape[-1] != int(np.prod(shape)):
                 raise ValueError(f"{key} has {x.shape[-1]} values per frame, this policy's encoder and readout "
                                  f"give {int(np.prod(shape))} {shape}: encode the dataset with the policy's "
-                                 "encoder and --visual_readout")
+                                 "encoder and readout (lerobot-psg-encode --visual_readout)")
             out.append(x.reshape(x.shape[0], x.shape[1], *shape))
         return torch.stack(out, dim=1)
 
@@ -334,7 +334,7 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         images = self._camera_inputs(batch) if with_images else []
         state, env_state = self._vector_inputs(batch)
         task_ids = None
-        if cfg.condition_on_task:
+        if cfg.task.condition:
             first = next(x for x in (*images, state, env_state, batch.get(ACTION)) if x is not None)
             task_ids = self._task_ids(batch.get("task"), first.shape[0], first.device)
         return images, state, env_state, task_ids
@@ -387,9 +387,9 @@ class PSGJEPAPolicy(TrainingRNGMixin, PreTrainedPolicy):
         return state, env_state
 
     def _task_ids(self, tasks, batch_size: int, device) -> Tensor:
-        names = self.config.task_names or []
+        names = self.config.task.names or []
         if tasks is None:
-            raise ValueError("condition_on_task=true but the batch has no 'task' strings")
+            raise ValueError("--policy.task.condition=true but the batch has no 'task' strings")
         if isinstance(tasks, str):
             tasks = [tasks] * batch_size
         unknown = sorted({t for t in tasks if t not in names})
@@ -406,7 +406,7 @@ class PSGJEPA(nn.Module):
         self.config = config
         # `readout` is the readout's trainable part (the patch pool; None for the others), under the name the
         # checkpoints' weights have; `visual_readout` says what the head reads of the encoder.
-        self.visual_readout = config.readout
+        self.visual_readout = config.readout.build()
         self.encoder = self.readout = None
         in_dim = 0
         if config.cameras:
@@ -416,23 +416,24 @@ class PSGJEPA(nn.Module):
             if config.head_reads_visual_features:
                 in_dim += visual_dim
         self.proprio_projector = self.env_state_projector = self.env_state_estimator = None
+        projected = config.head.proprio_hidden_dim
         if config.uses_proprio:
-            self.proprio_projector = ProprioProjector(config.robot_state_feature.shape[0], config.proprio_hidden_dim)
-            in_dim += config.proprio_hidden_dim
+            self.proprio_projector = ProprioProjector(config.robot_state_feature.shape[0], projected)
+            in_dim += projected
         if config.estimates_env_state:
             self.env_state_estimator = EnvStateEstimator(visual_dim, config.env_state_feature.shape[0])
         if config.trains_on_env_state:  # the head reads the env state, observed or estimated
-            self.env_state_projector = ProprioProjector(config.env_state_feature.shape[0], config.proprio_hidden_dim)
-            in_dim += config.proprio_hidden_dim
+            self.env_state_projector = ProprioProjector(config.env_state_feature.shape[0], projected)
+            in_dim += projected
         self.task_embedding = None
-        if config.condition_on_task:
-            if not config.task_names:
-                raise ValueError("condition_on_task=true needs the dataset's task list (build the policy with "
-                                 "dataset_meta, as lerobot-train does, or set --policy.task_names=[...])")
-            self.task_embedding = nn.Embedding(len(config.task_names), config.task_embed_dim)
-            in_dim += config.task_embed_dim
+        if config.task.condition:
+            if not config.task.names:
+                raise ValueError("--policy.task.condition=true needs the dataset's task list (build the policy with "
+                                 "dataset_meta, as lerobot-train does, or set --policy.task.names=[...])")
+            self.task_embedding = nn.Embedding(len(config.task.names), config.task.embed_dim)
+            in_dim += config.task.embed_dim
         self.head = ActionChunkHead(in_dim, config.chunk_size, config.action_feature.shape[0],
-                                    config.head_hidden_dim, config.head_num_blocks, config.head_dropout)
+                                    config.head.hidden_dim, config.head.num_blocks, config.head.dropout)
 
     def encode(self, images: list[Tensor]) -> Tensor | None:
         """List over cameras of (B, 2, C, H, W) -> what the encoder contributes, before anything trainable of the
@@ -599,7 +600,7 @@ def _use_encoded_dataset(config: PSGJEPAConfig, root) -> None:
     if not config.freeze_encoder:
         raise PSGConfigError(f"{source} holds a frozen encoder's outputs; train on it with "
                              "--policy.freeze_encoder=true (to fine-tune the encoder, train on the image dataset)")
-    config.readout.check_stored(meta, source)
+    config.readout.build().check_stored(meta, source)
     features = {k: f for k, f in config.input_features.items() if not k.startswith(ENCODED_PREFIX)}
     for key in encoded:
         features[camera_key(key)] = PolicyFeature(type=FeatureType.VISUAL, shape=tuple(meta["cameras"][camera_key(key)]))

@@ -1,4 +1,4 @@
-"""What psg_jepa's head reads of the encoder per frame (`--policy.visual_readout`), in one place: each readout's name,
+"""What psg_jepa's head reads of the encoder per frame (`--policy.readout.type`), in one place: each readout's name,
 what it takes of the encoder for a frame (`encode`: what `PSGJEPA.encode` returns and a `lerobot-psg-encode` dataset
 stores), its size, and the visual features the head reads of it (`decode`). The config validates the name here, the
 model encodes and decodes through it, and the encoded dataset's writer and readers take their shapes from it.
@@ -67,7 +67,7 @@ class Readout:
     def check_stored(self, meta: dict, source: str) -> None:
         """Refuse an encoded dataset written for another readout (or thumbnail size)."""
         if meta["visual_readout"] != self.name:
-            raise PSGConfigError(f"{source} was encoded for --policy.visual_readout={meta['visual_readout']}, not "
+            raise PSGConfigError(f"{source} was encoded for --policy.readout.type={meta['visual_readout']}, not "
                                  f"{self.name}: pass that readout, or re-encode")
 
 
@@ -109,8 +109,8 @@ class PixelsReadout(Readout):
 
     def __post_init__(self):
         if self.thumbnail_size < 1:
-            raise PSGConfigError(f"thumbnail_size must be >= 1 for visual_readout=cls_pixels, got "
-                                 f"{self.thumbnail_size}")
+            raise PSGConfigError(f"thumbnail_size must be >= 1 for the cls_pixels readout, got {self.thumbnail_size}: "
+                                 "pass --policy.readout.thumbnail_size=N (lerobot-psg-encode: --thumbnail_size=N)")
 
     @classmethod
     def with_settings(cls, thumbnail_size: int, queries: int, value_dim: int) -> Readout:
@@ -129,7 +129,7 @@ class PixelsReadout(Readout):
         super().check_stored(meta, source)
         stored = meta.get("thumbnail_size")
         if self.thumbnail_size != stored:
-            raise PSGConfigError(f"{source} holds {stored}x{stored} thumbnails, not --policy.thumbnail_size="
+            raise PSGConfigError(f"{source} holds {stored}x{stored} thumbnails, not --policy.readout.thumbnail_size="
                                  f"{self.thumbnail_size}: pass that size, or re-encode with lerobot-psg-encode "
                                  f"--thumbnail_size={self.thumbnail_size}")
 
@@ -137,10 +137,12 @@ class PixelsReadout(Readout):
 READOUTS = {r.name: r for r in (Readout, PatchesReadout, PixelsReadout)}
 
 
-def make_readout(name: str, thumbnail_size: int = 32, queries: int = 16, value_dim: int = 64) -> Readout:
-    """The readout called `name`, with the settings it takes (the others are ignored)."""
+def make_readout(name: str, thumbnail_size: int = 32, queries: int = 16, value_dim: int = 64,
+                 flag: str = "visual_readout") -> Readout:
+    """The readout called `name`, with the settings it takes (the others are ignored). `flag`: what the caller's user
+    set the name with, for the error on an unknown one (lerobot-psg-encode's --visual_readout by default)."""
     if name not in READOUTS:
-        raise PSGConfigError(f"unknown visual_readout {name!r}; choose one of {', '.join(READOUTS)}")
+        raise PSGConfigError(f"unknown {flag} {name!r}; choose one of {', '.join(READOUTS)}")
     return READOUTS[name].with_settings(thumbnail_size, queries, value_dim)
 
 
