@@ -131,9 +131,12 @@ def _rot_y(theta: float) -> np.ndarray:
 
 
 def _pointing(direction: np.ndarray) -> np.ndarray:
-    """Gripper orientation pointing along a horizontal world direction, fingers closing along world z."""
+    """Gripper orientation pointing along ``direction`` (not vertical), fingers closing in the vertical plane that
+    holds it (along world z for a horizontal direction)."""
     z = np.asarray(direction, float) / np.linalg.norm(direction)
-    x = np.array([0.0, 0.0, -1.0])
+    up = np.array([0.0, 0.0, 1.0])
+    x = -(up - (up @ z) * z)
+    x /= np.linalg.norm(x)
     return np.stack([x, np.cross(z, x), z], axis=1)
 
 
@@ -200,11 +203,13 @@ class ScriptedExpert:
         model = self._e.get_object(obj)
         return all(self._e.check_contact(geoms[f], model) for f in ("left_finger", "right_finger"))
 
-    def _grip_to(self, width: float):
-        """A gripper command servoing the finger gap to ``width`` (the gripper integrates the action's sign)."""
+    def _grip_to(self, level: float):
+        """A gripper command holding the fingers part-open: robosuite's Panda gripper integrates the action's sign
+        into its command (``current_action``, -1 open .. 1 closed, 0.25 a step), which the fingers then track;
+        0 keeps it. Level 0 leaves a gap of about 4.2 cm (7.7 cm open, 0.8 cm closed)."""
         def command() -> float:
-            w = self._width()
-            return CLOSED if w > width + 0.003 else OPEN if w < width - 0.003 else 0.0
+            cur = float(self._e.robots[0].gripper.current_action[1])  # [0] is its mirror image
+            return CLOSED if cur < level - 0.125 else OPEN if cur > level + 0.125 else 0.0
         return command
 
     def _action(self, target: np.ndarray, rot: np.ndarray, gripper: float, speed: float) -> np.ndarray:
@@ -216,11 +221,12 @@ class ScriptedExpert:
         return np.concatenate([dpos, drot, [gripper]]).astype(np.float32)
 
     def _move(self, name: str, target, gripper=None, rot=None, tol: float = 0.008, rot_tol: float = 0.08,
-              min_steps: int = 0, max_steps: int = 80, speed: float | None = None, until=None):
+              min_steps: int = 0, max_steps: int = 80, speed: float | None = None, until=None, still: bool = False):
         """Drive to ``target`` (a point or a callable giving one); done when within ``tol`` (and ``rot_tol`` rad),
         or when ``until()`` holds, after ``min_steps``; gives up after ``max_steps``, or when the end effector has
-        stalled (moved under 2 mm in 8 steps: blocked by contact, or at the arm's reach). Returns whether it got
-        there."""
+        stalled (moved under 2 mm in 8 steps: blocked by contact, or at the arm's reach). ``still``: also wait until
+        the end effector has come to rest (under 1.5 mm a step), so that the next phase starts without overshoot.
+        Returns whether it got there."""
         self.phase, self.t_phase = name, 0
         if rot is not None:
             self._rot = rot
@@ -235,7 +241,8 @@ class ScriptedExpert:
                 if until is not None and until():
                     return True
                 rot_err = np.linalg.norm(_axis_angle(self._rot @ self._ee_rot().T))
-                if until is None and np.linalg.norm(goal - eef) < tol and rot_err < rot_tol:
+                at_rest = not still or (len(trail) > 1 and np.linalg.norm(eef - trail[-2]) < 0.0015)
+                if until is None and np.linalg.norm(goal - eef) < tol and rot_err < rot_tol and at_rest:
                     return True
                 if tol > 0 and t >= min_steps + 8 and np.linalg.norm(eef - trail[-9]) < 0.002:
                     return False
@@ -374,6 +381,62 @@ class BottleOnCabinetExpert(PickPlaceExpert):
         return self._site("wooden_cabinet_1_top_side") + [0.0, 0.02, 0.003]
 
 
+@dataclass
+class OpenDrawerExpert(ScriptedExpert):
+    """"open the <level> drawer of the cabinet": LIBERO's Open is the drawer's slide joint below -0.14 (its range
+    -0.16..0.01). The handle bar (1.6 x 1.6 cm, 2 cm in front of the drawer face) is grasped from the front with the
+    gripper pointing horizontally into the cabinet, fingers closing along z (a top-down grasp does not fit: the inner
+    finger would need the 1.6 cm gap behind the bar), then pulled straight out along the slide."""
+
+    task: str = "open_the_middle_drawer_of_the_cabinet"
+    level: str = "middle"
+    cabinet: str = "wooden_cabinet_1"
+    pull: float = 0.175  # m of pull commanded (the drawer stops at 0.16)
+    open_below: float = -0.15  # joint value at which the pull stops (LIBERO: open below -0.14)
+    pitch: float = np.radians(10)  # the gripper's tilt below horizontal
+    roll: float = np.radians(20)  # and its turn about its own pointing axis
+
+    def _joint(self) -> str:
+        return f"{self.cabinet}_{self.level}_level"
+
+    def _drawer(self) -> tuple[np.ndarray, np.ndarray]:
+        """The handle bar's centre and the drawer's opening direction (world), from the model."""
+        m, d = self._sim.model, self._sim.data
+        j = m.joint_name2id(self._joint())
+        body = m.jnt_bodyid[j]
+        axis = d.xmat[body].reshape(3, 3) @ m.jnt_axis[j]
+        out = -axis / np.linalg.norm(axis)  # the joint opens towards negative values
+        geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body and m.geom_contype[g]]
+        handle = max(geoms, key=lambda g: float(d.geom_xpos[g] @ out))  # the geom sticking out furthest
+        return np.array(d.geom_xpos[handle]), out
+
+    def _opening(self) -> float:
+        return float(self._sim.data.get_joint_qpos(self._joint()))
+
+    def _open_drawer(self):
+        handle, out = self._drawer()
+        # The hand is 20 cm long along the closing axis and ends 3 cm behind the fingertips' site: pointing into the
+        # cabinet horizontally with fingers closing along z, it would touch the plate below the middle drawer's
+        # handle and, tilted further down, the top drawer's handle above it. Pointing 10 deg down and rolled 20 deg
+        # about the pointing axis it clears both by about 7 mm; the square bar still fits between the pads.
+        point = -out * np.cos(self.pitch) + np.array([0.0, 0.0, -np.sin(self.pitch)])
+        rot = _pointing(point) @ _rot_z(self.roll)
+        grasp = lambda: self._drawer()[0] + PAD_BACK * point  # the pads' centre on the bar
+        yield from self._move("to_handle", lambda: grasp() - 0.08 * point, self._grip_to(0.3), rot, tol=0.006,
+                              rot_tol=0.05, max_steps=100, still=True)
+        yield from self._move("insert", grasp, None, tol=0.005, max_steps=40, speed=0.4)
+        yield from self._hold("grasp", 10, CLOSED)
+        start = self._eef()
+        yield from self._move("pull", start + self.pull * out, CLOSED, tol=0.005, max_steps=80, speed=0.5,
+                              until=lambda: self._opening() < self.open_below)
+        yield from self._hold("release", 8, OPEN)
+        yield from self._move("back_off", lambda: self._eef() - 0.06 * point + [0, 0, 0.03], OPEN, tol=0.015,
+                              max_steps=30)
+
+    def _script(self):
+        yield from self._open_drawer()
+
+
 def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
     """LIBERO's own env of a LIBERO-Goal task (hf-libero's benchmark API), and the task's init states."""
     import os
@@ -400,6 +463,7 @@ def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
 
 
 EXPERTS = {
+    "open_the_middle_drawer_of_the_cabinet": OpenDrawerExpert,
     "turn_on_the_stove": TurnOnStoveExpert,
     "put_the_bowl_on_the_plate": BowlOnPlateExpert,
     "put_the_bowl_on_the_stove": BowlOnStoveExpert,
