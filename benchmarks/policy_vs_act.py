@@ -28,9 +28,13 @@ Each (method, seed) is one folder under `--out` with `result.json`, and the same
 (benchmarks/records/policy_vs_act/<run>.json, committed with the code, so a finished run outlives its outputs on a
 new machine); a finished run is skipped, so the study goes on where it stopped when the same command is rerun; with
 `--hours H` (the sitting's length) a run starts only if the longest finished run of its method (for a psg_jepa
-method without one, of any psg_jepa method) still fits, since a stopped run starts over. `--report` writes the table and the
-plot into docs/results.md (between the policy_vs_act markers) from whatever runs are finished. Time ACT on an
-otherwise idle machine: it trains for a wall-clock budget; the psg_jepa runs take their preset's steps whatever
+method without one, of any psg_jepa method) still fits, since a stopped run starts over. Beside the records,
+`invocations.jsonl` has a line per invocation and `stage_log.jsonl` one per run per invocation (ran, skipped,
+deferred by --hours, busy, failed, interrupted), as the study's; two invocations on one `--out` never run the same
+run at once (a run is locked while it runs, `<out>/locks/<run>.lock`, and the other skips it as busy). The records,
+logs, locks and sitting are benchmarks/runner.py's, shared with benchmarks/study.py. `--report` writes the table
+and the plot into docs/results.md (between the policy_vs_act markers) from whatever runs are finished. Time ACT on
+an otherwise idle machine: it trains for a wall-clock budget; the psg_jepa runs take their preset's steps whatever
 the time, so their success may be measured beside other work (the report names such runs).
 
 The demos are recorded as the main job records them (its preset's `record`: lossless frames with the cube pose):
@@ -60,6 +64,7 @@ import numpy as np
 from aloha_eval import lerobot_eval_aloha_fast
 from results_section import (REPO, busy_cores, generated_by, git_commit, machine, machines_line, shown,
                              write_section)
+from runner import RecordStore, Sitting, StageLog, new_invocation, unit_lock
 
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
@@ -218,11 +223,22 @@ def act_demos(root: Path, out: Path) -> Path:
     return view
 
 
+def run_records(a) -> RecordStore:
+    """--records: one `<run>.json` per finished run (none without --records)."""
+    return RecordStore(a.records, indent=2)
+
+
+def run_results(a) -> RecordStore:
+    """The same result in the run's own folder under --out: `<out>/<run>/result.json`."""
+    return RecordStore(a.out, "{name}/result.json", indent=2, end="")
+
+
 def finished_runs(a, pattern: str = "*_s*") -> list[dict]:
     """The results of the finished runs whose name matches `pattern`, each with its name as "run": those under
-    --out and those only --records still has (their outputs gone with an earlier machine)."""
-    found = {p.stem: p for p in sorted(a.records.glob(f"{pattern}.json"))} if a.records else {}
-    found.update({p.parent.name: p for p in sorted(a.out.glob(f"{pattern}/result.json"))})
+    --out and those only --records still has (their outputs gone with an earlier machine). The records' glob,
+    `<pattern>.json`, matches neither the logs beside them (.jsonl) nor a record being written (.tmp)."""
+    found = run_records(a).names(pattern)
+    found.update(run_results(a).names(pattern))
     return [{**json.loads(found[name].read_text()), "run": name} for name in sorted(found)]
 
 
@@ -276,17 +292,13 @@ def expected_run_s(a, method: str) -> float | None:
     return max(others) if others else None
 
 
-def fits_in_sitting(a, method: str, seed: int, deadline: float | None) -> bool:
-    """With --hours: start a run (it starts over when stopped) only if its expected time still fits."""
-    if deadline is None or finished_result(a, run_name(method, seed, a.readout, a.setting)):
+def fits_in_sitting(a, method: str, seed: int, sitting: Sitting, log: StageLog | None = None) -> bool:
+    """With --hours: start a run (it starts over when stopped) only if its expected time still fits (a run whose
+    time no finished run tells yet starts while any time is left); one that does not is logged as deferred."""
+    name = run_name(method, seed, a.readout, a.setting)
+    if sitting.deadline is None or finished_result(a, name):
         return True
-    left, need = deadline - time.time(), expected_run_s(a, method)
-    if left > 0 and (need is None or need <= left):
-        return True
-    print(f"[policy_vs_act] {run_name(method, seed, a.readout, a.setting)}: expected "
-          f"{'?' if need is None else f'{need / 60:.0f}'} min, {max(left, 0) / 60:.0f} min left in this sitting: "
-          "left for the next (the same command goes on from it)", flush=True)
-    return False
+    return sitting.fits(name, expected_run_s(a, method), "the same command goes on from it", log)
 
 
 def run_name(method: str, seed: int | str, readout: str | None, setting: str | None = None) -> str:
@@ -398,7 +410,6 @@ def run_act(a, seed: int, run_dir: Path) -> dict:
 
 def one_run(a, method: str, seed: int, preset: dict) -> dict:
     run_dir = a.out / run_name(method, seed, a.readout, a.setting)
-    result_file = run_dir / "result.json"
     done = finished_result(a, run_dir.name)
     if done:
         return done
@@ -422,12 +433,40 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
                budget_min=round(res["budget_s"] / 60, 1) if "budget_s" in res else None, episodes=a.episodes,
                eval_episodes=a.eval_episodes, **started, busy_cores_at_end=busy_cores(),
                **({"pretrain_root": str(a.pretrain_root)} if a.pretrain_root != a.root else {}))
-    write_atomic(result_file, json.dumps(res, indent=2))
-    if a.records:
-        a.records.mkdir(parents=True, exist_ok=True)
-        write_atomic(a.records / f"{run_dir.name}.json", json.dumps(res, indent=2) + "\n")
+    run_results(a).write(run_dir.name, res)
+    run_records(a).write(run_dir.name, res)
     print(f"[policy_vs_act] {run_dir.name}: success {ev['success_rate']:.2f}", flush=True)
     return res
+
+
+def run_in_turn(a, method: str, seed: int, preset: dict, sitting: Sitting, log: StageLog) -> None:
+    """One run in its turn, each turn a line of the stage log: skipped when finished; deferred when it does not fit
+    in the sitting; busy while another invocation on the same --out runs it (its lock, `<out>/locks/<run>.lock`);
+    else run (ran; failed, or interrupted by Ctrl-C or SIGTERM, with the seconds it had)."""
+    name = run_name(method, seed, a.readout, a.setting)
+    if finished_result(a, name):
+        log.write(name, "skipped")
+        return
+    if not fits_in_sitting(a, method, seed, sitting, log):
+        return
+    with unit_lock(a.out / "locks", name) as ours:
+        if not ours:
+            print(f"[policy_vs_act] {name}: another invocation is running it, skipped", flush=True)
+            log.write(name, "busy", note="run by another invocation")
+            return
+        if finished_result(a, name):  # finished by another invocation meanwhile
+            log.write(name, "skipped")
+            return
+        t0 = time.time()
+        try:
+            one_run(a, method, seed, preset)
+        except SystemExit:
+            log.write(name, "failed", time.time() - t0, f"see the logs under {a.out / name}")
+            raise
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM; its CLI has been stopped with it
+            log.write(name, "interrupted", time.time() - t0, "starts over")
+            raise
+        log.write(name, "ran", time.time() - t0)
 
 
 def report(a) -> None:
@@ -652,13 +691,13 @@ def main() -> None:
     seeds = [int(s) for s in a.seeds.split(",")]
     if "act" in a.methods.split(",") and any(not finished_result(a, f"act_s{s}") for s in seeds):
         act_demos(a.root, a.out)  # up front: a problem with ACT's copy shows before the psg runs' hours
-    deadline = time.time() + a.hours * 3600 if a.hours else None
+    sitting = Sitting(a.hours, "[policy_vs_act] ")
+    log = StageLog(a.records, new_invocation(preset=shown(a.preset), setting=a.setting))
     with exits_when_stopped("[policy_vs_act] ", "the run under way starts over when the same command is rerun, "
                                                 "the finished ones are kept"):
         for seed in seeds:
             for method in a.methods.split(","):
-                if fits_in_sitting(a, method, seed, deadline):
-                    one_run(a, method, seed, preset)
+                run_in_turn(a, method, seed, preset, sitting, log)
     report(a)
 
 

@@ -26,7 +26,9 @@ benchmarks/records/study_<preset>/, committed with the code; for smoke <out>/rec
 loss terms, a recording's episode count), and the invocation and stage logs. The report reads only the records,
 and a finished evaluation stays finished when the checkpoints, data and logs under --out are gone (a new machine,
 a work tree laid anew): the study then records or pretrains again only what an unfinished evaluation still needs.
-To run a study of your own from nothing, give it a --records folder of its own.
+To run a study of your own from nothing, give it a --records folder of its own. The presets are data, in
+benchmarks/study_presets.py; the records, the logs, the stage locks and --hours are benchmarks/runner.py's, which
+policy_vs_act.py shares.
 
     python benchmarks/study.py --preset cpu --dry_run    # the stages and their exact commands, nothing run
     python benchmarks/study.py --preset cpu              # run the study, or go on with it
@@ -46,15 +48,16 @@ import shlex
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-from results_section import (REPO, RESULTS_MD, generated_by, git_commit, machine, machines_line, shown,
-                             write_section)
+from results_section import REPO, RESULTS_MD, generated_by, machines_line, shown, write_section
+from runner import (RecordStore, Sitting, StageLog, adopt_logs, new_invocation, read_invocations, read_json,
+                    read_stage_log, unit_lock)
+from study_presets import PRESETS
 
 from lerobot_psg.stage_runner import checkpoint_step, exits_when_stopped, run, stage_env, train_stage
 from lerobot_psg.staging import write_atomic
@@ -66,162 +69,6 @@ NO_VERDICT = "no verdict"
 DATASET_NAMES = {"aloha_transfer_cube": "ALOHA transfer cube", "ogbench_cube": "OGBench cube (play)",
                  "ogbench_cube_task": "OGBench cube (expert task demos)"}
 
-# About 20 minutes a run on the idle 2-core machine: docs/scaling.md measured this recipe end to end at 0.38 s per
-# step with two loader workers (3000 steps: 19 min). Twice the 1500 steps of sections 7-8, because psg and lewm tied
-# on held-out probes after 1000 steps and an independent run separated them only after 2000 (measured lessons).
-CPU_PRETRAIN_STEPS = 3000
-
-# Planning as LeWM and the paper measure it: 100 expert task demos (OGBench's scripted expert, 120 steps each; LeWM
-# trains on cube_single_expert) and LeWM's replay protocol on 200 instances, the paper's number (lerobot-psg-plan's
-# defaults under --protocol=replay: goal 25 steps ahead, a 50-step budget, OGBench's 4 cm criterion).
-REPLAY_PLAN = ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=200"]
-# The oracles, before any encoder is pretrained: on the episodes --dataset.eval_split will hold out of the
-# pretraining (--held_out_last; per task, as LeRobot splits), so on the instances the latent planners are tested on.
-ORACLES = {"dataset": "ogbench_cube_task",
-           "plan": [*REPLAY_PLAN, "--epochs=5,25", "--data_fractions=1.0", "--seeds=0,1,2"]}
-
-# LeWM's CEM as its eval config runs it (lerobot-psg-plan's CEM defaults: 300 samples, 30 elites, 30 iterations,
-# horizon 5; and LeWM's receding horizon 5, where the CLI re-plans after every chunk by default), beside the cheaper
-# setting a preset's "cem" flags give: its success and planning time per env step with one seed's psg and lewm world
-# models, on 50 replay instances (LeWM's eval count) of the same held-out demos.
-CEM_LEWM = {"dataset": "ogbench_cube_task", "seed": 0, "encoders": ["psg", "lewm"],
-            "plan": ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=50", "--planners=cem",
-                     "--cem.receding_horizon=5", "--seeds=0"]}
-
-PRESETS: dict[str, dict] = {
-    "cpu": {
-        "description": "fits the 2-core CPU: section 7's pretraining recipe, each pretraining run about 20 minutes",
-        "device": "cpu",
-        "datasets": {
-            "aloha_transfer_cube": {"episodes": 300, "record": ["--image_size=72x96", "--cameras=top", "--randomize",
-                                                                "--env_state"]},
-            "ogbench_cube": {"episodes": 300, "record": ["--image_size=64"]},  # object pose always recorded
-            # planning only (no probes, no rollouts): the encoders pretrained on it, then GC-IDM and CEM on them
-            "ogbench_cube_task": {"episodes": 100, "record": ["--image_size=64"], "evals": ["plan"]},
-        },
-        "record": ["--num_workers=2"],
-        "eval_split": 0.2,
-        "seeds": [0, 1, 2],
-        "encoders": ["psg", "lewm", "action_idm"],
-        "ablations": ["adjacent", "endpoint", "no_state", "no_transition"],
-        "ablation_dataset": "ogbench_cube",
-        "ablation_evals": ["probe", "rollout"],  # their planning is left to the gpu preset (CPU time)
-        "steps": CPU_PRETRAIN_STEPS,
-        "pretrain": ["--policy.model_size=cpu", "--policy.frameskip=5", "--policy.optimizer_lr=5e-4",
-                     "--policy.scheduler_warmup_steps=100", "--policy.sigreg_num_proj=256", "--batch_size=16",
-                     "--num_workers=2", "--log_freq=100", "--save_freq=250"],
-        "precision": "float32 (CPU)",
-        "floors": ["random:cpu", "pixels:16"],
-        # Probes fit on the last 60 pretraining episodes and test on the 60 held-out ones (as in section 7): every
-        # probe stage encodes 120 episodes instead of 300.
-        "probe_fit_episodes": 60,
-        "probe": ["--mlp_steps=2000"],
-        "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--state_targets=auto"],
-        "plan": {  # per dataset: its lerobot-psg-plan flags
-            # the whole task from a random arm pose (the hard setting, on play data)
-            "ogbench_cube": ["--env=ogbench_cube", "--epochs=5,25", "--data_fractions=0.25,1.0",
-                             "--num_eval_episodes=20", "--max_steps=200", "--protocol=full_task"],
-            "ogbench_cube_task": [*REPLAY_PLAN, "--epochs=5,25", "--data_fractions=0.25,1.0"],
-        },
-        "plan_floors": ["ogbench_cube_task"],  # datasets whose planning also runs on the floors (random, pixels)
-        "plan_seeds": [0],  # planner seeds per world-model seed; the spread reported is over world-model seeds
-        # The harness check before any latent planner: OGBench's scripted expert, the demonstrations' own actions,
-        # GC-IDM on the true simulator state and the random floor.
-        "oracles": ORACLES,
-        # LeWM's CEM (300 samples, 30 elites, 30 iterations) costs about 9x this per env decision on 2 cores.
-        "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
-        # LeWM's CEM itself, measured beside that cheaper setting: CEM_LEWM's stage.
-        "cem_lewm": CEM_LEWM,
-        # Seconds per stage, for the dry run's estimate: pretrain is docs/scaling.md's step time; data is section 7's
-        # recording rate (200 demos in 742 s, 2 workers) and a 3-episode OGBench timing here (6.6 s per episode,
-        # 1 worker); the evaluations are seed 0's own stages (stage_log.jsonl of 2026-12-15: probes 653-811 s,
-        # rollouts 79-91 s, plan 4599 s). --hours reads the stage log's own times where it has them.
-        "estimate_s": {"data": 1300, "pretrain": 1140, "probe": 900, "rollout": 300, "plan": 4600},
-    },
-    "gpu": {
-        "description": "LeWM scale on one GPU: 224 px ViT-tiny (model_size=lewm), batch 128, LeWM's optimizer",
-        "device": "cuda",
-        "datasets": {
-            "aloha_transfer_cube": {"episodes": 300, "record": ["--image_size=224", "--cameras=top", "--randomize",
-                                                                "--env_state"]},
-            "ogbench_cube": {"episodes": 300, "record": ["--image_size=224"]},
-            "ogbench_cube_task": {"episodes": 100, "record": ["--image_size=224"], "evals": ["plan"]},
-        },
-        "record": ["--num_workers=8"],
-        "eval_split": 0.2,
-        "seeds": [0, 1, 2],
-        "encoders": ["psg", "lewm", "action_idm"],
-        "ablations": ["adjacent", "endpoint", "no_state", "no_transition"],
-        "ablation_dataset": "ogbench_cube",
-        "ablation_evals": ["probe", "rollout", "plan"],
-        "steps": 10000,  # not timed: no GPU was lent to the session that wrote this preset
-        # Optimizer and schedule: psg_world_model's defaults, which are LeWM's (AdamW 5e-5, warmup 1000, cosine).
-        "pretrain": ["--policy.model_size=lewm", "--policy.frameskip=5", "--batch_size=128", "--num_workers=8",
-                     "--log_freq=100", "--save_freq=1000"],
-        # Not bf16: psg_world_model has no `dtype` field, so lerobot-train runs it in float32, and its
-        # --policy.use_amp=true autocasts to torch's CUDA default, float16, not bf16. (The plain-PyTorch
-        # benchmarks/pretrain_throughput.py --dtype bf16 does run the model in bf16.)
-        "precision": "float32 (bf16 is not reachable through lerobot-train for psg_world_model; see the preset)",
-        "floors": ["random:lewm", "pixels:16"],
-        "probe_fit_episodes": None,
-        "probe": ["--mlp_steps=2000", "--device=cuda"],
-        "rollout": ["--num_segments=512", "--horizons=1,2,5,10,20,30", "--state_targets=auto", "--device=cuda"],
-        "plan": {
-            "ogbench_cube": ["--env=ogbench_cube", "--epochs=5,10,25,100", "--data_fractions=0.05,0.25,0.5,1.0",
-                             "--num_eval_episodes=50", "--max_steps=200", "--protocol=full_task", "--device=cuda"],
-            "ogbench_cube_task": [*REPLAY_PLAN, "--epochs=5,25,100", "--data_fractions=0.25,0.5,1.0",
-                                  "--device=cuda"],
-        },
-        "plan_floors": ["ogbench_cube_task"],
-        "plan_seeds": [0, 1, 2],
-        "oracles": ORACLES,  # the same check as the cpu preset's: it reads the sim state, not the images
-        "cem": [],  # LeWM's own settings (the CLI's defaults)
-        "estimate_s": {"data": 900, "pretrain": 3600, "probe": 600, "rollout": 120, "plan": 3600},  # guesses
-    },
-    "smoke": {
-        "description": "the whole pipeline on tiny settings (4 short episodes, 4 steps, one seed): it proves the "
-                       "stages run, nothing about the methods",
-        "device": "cpu",
-        "datasets": {
-            "aloha_transfer_cube": {"episodes": 4, "record": ["--image_size=32", "--cameras=top", "--randomize",
-                                                              "--env_state", "--episode_length=40",
-                                                              "--keep_failed"]},
-            "ogbench_cube": {"episodes": 4, "record": ["--image_size=32", "--episode_length=40", "--keep_failed"]},
-            # two episodes of each of its 5 tasks: LeRobot's eval_split holds out per task
-            "ogbench_cube_task": {"episodes": 10, "record": ["--image_size=32", "--episode_length=40",
-                                                             "--keep_failed"], "evals": ["plan"]},
-        },
-        "record": ["--num_workers=1"],
-        "eval_split": 0.25,  # 1 of the 4 episodes
-        "seeds": [0],
-        "encoders": ["psg", "lewm", "action_idm"],
-        "ablations": ["adjacent", "endpoint", "no_state", "no_transition"],
-        "ablation_dataset": "ogbench_cube",
-        "ablation_evals": ["probe", "rollout"],
-        "steps": 4,
-        "pretrain": ["--policy.model_size=tiny", "--policy.frameskip=2", "--policy.sigreg_num_proj=64",
-                     "--batch_size=4", "--num_workers=0", "--log_freq=2", "--save_freq=2"],
-        "precision": "float32 (CPU)",
-        "floors": ["random:tiny", "pixels:8"],
-        "probe_fit_episodes": None,
-        "probe": ["--mlp_steps=20"],
-        "rollout": ["--num_segments=8", "--horizons=1,2", "--state_targets=auto"],
-        "plan": {
-            "ogbench_cube": ["--env=ogbench_cube", "--epochs=1", "--data_fractions=1.0", "--num_eval_episodes=2",
-                             "--max_steps=10", "--planner.hidden=16"],
-            "ogbench_cube_task": ["--env=ogbench_cube", "--protocol=replay", "--goal_offset=5",
-                                  "--num_eval_episodes=2", "--epochs=1", "--data_fractions=1.0",
-                                  "--planner.hidden=16"],
-        },
-        "plan_floors": ["ogbench_cube_task"],
-        "plan_seeds": [0],
-        "oracles": {"dataset": "ogbench_cube_task",
-                    "plan": ["--env=ogbench_cube", "--protocol=replay", "--goal_offset=5", "--num_eval_episodes=2",
-                             "--epochs=1", "--data_fractions=1.0", "--seeds=0", "--planner.hidden=16"]},
-        "cem": ["--cem.samples=8", "--cem.elites=2", "--cem.iterations=1", "--cem.horizon=2"],
-        "estimate_s": {"data": 20, "pretrain": 20, "probe": 30, "rollout": 25, "plan": 30},
-    },
-}
 # Where each preset's report goes: the smoke run proves nothing, so its section stays beside its outputs.
 REPORT_IN_DOCS = ("cpu", "gpu")
 RECORDS = REPO / "benchmarks" / "records"  # the cpu and gpu presets' records, committed (see the module docstring)
@@ -247,11 +94,15 @@ class Stage:
         return self.id.replace("/", ".") + ".log"
 
     @property
+    def record_store(self) -> RecordStore:
+        return RecordStore(self.records)
+
+    @property
     def record_path(self) -> Path:
-        return self.records / f"{self.id}.json"
+        return self.record_store.path(self.id)
 
     def record(self) -> dict | None:
-        return read_json(self.record_path) if self.records else None
+        return self.record_store.read(self.id)
 
     def done(self) -> bool:
         """Whether this stage's outputs are there for the stages that read them (data, checkpoints), or, for an
@@ -319,13 +170,6 @@ def finished_run_step(output_dir: Path) -> int | None:
         return None
     config = read_json(output_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json") or {}
     return step if step >= config.get("steps", step) else None
-
-
-def read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):  # missing, or cut short by a kill
-        return None
 
 
 def episodes_arg(episodes) -> str:
@@ -479,48 +323,6 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
 
 
 # --- running -----------------------------------------------------------------------------------------------------
-class StageLog:
-    """<records>/stage_log.jsonl: one line per stage per invocation (ran, resumed, skipped, waiting, failed,
-    interrupted (stopped by Ctrl-C or SIGTERM, with the seconds it had), busy (run by another invocation at that
-    moment), not needed (what reads it is recorded); with --hours also deferred and stopped);
-    <records>/invocations.jsonl: one line per invocation."""
-
-    def __init__(self, records: Path, invocation: dict, out: Path | None = None):
-        self.path = records / "stage_log.jsonl"
-        self.invocation = invocation["id"]
-        self.commit = invocation["commit"]  # the code this invocation runs: its stages' records name it
-        records.mkdir(parents=True, exist_ok=True)
-        if out is not None:
-            adopt_logs(out, records)
-        with open(records / "invocations.jsonl", "a") as f:
-            f.write(json.dumps(invocation) + "\n")
-
-    def write(self, stage: Stage, status: str, seconds: float | None = None, note: str = "") -> None:
-        entry = {"invocation": self.invocation, "stage": stage.id, "status": status,
-                 "at": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        if seconds is not None:
-            entry["seconds"] = round(seconds, 1)
-        if note:
-            entry["note"] = note
-        with open(self.path, "a") as f:
-            f.write(json.dumps(entry) + "\n")
-
-
-def read_stage_log(records: Path) -> list[dict]:
-    path = records / "stage_log.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
-
-
-def adopt_logs(out: Path, records: Path) -> None:
-    """Logs an older driver wrote under --out move to the records (appended, then the old file renamed)."""
-    for name in ("invocations.jsonl", "stage_log.jsonl"):
-        old = out / name
-        if old.is_file() and old.resolve() != (records / name).resolve():
-            with open(records / name, "a") as f:
-                f.write(old.read_text())
-            old.rename(old.with_suffix(".jsonl.adopted"))
-
-
 def write_record(stage: Stage, logs: Path, commit: str | None) -> None:
     """Keep what a stage that has run to its end measured (see the module docstring); a record that says the same
     is left as it is. `commit`: the code that ran it, the commit its invocation started at (None: outputs of a
@@ -538,9 +340,8 @@ def write_record(stage: Stage, logs: Path, commit: str | None) -> None:
     old = stage.record() or {}
     if all(old.get(k) == v for k, v in rec.items()):
         return
-    stage.record_path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(stage.record_path, json.dumps({"stage": stage.id, "commit": commit,
-                                                "at": time.strftime("%Y-%m-%dT%H:%M:%S"), **rec}, indent=1) + "\n")
+    stage.record_store.write(stage.id, {"stage": stage.id, "commit": commit, "at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                        **rec})
 
 
 def needed(stage: Stage, every_stage: list[Stage]) -> bool:
@@ -550,19 +351,9 @@ def needed(stage: Stage, every_stage: list[Stage]) -> bool:
     return stage.kind in EVAL_JSON or any(not r.done() and needed(r, every_stage) for r in readers)
 
 
-@contextmanager
 def stage_lock(logs: Path, stage: Stage):
-    """Yields whether this invocation holds the stage: two invocations on one --out (the main run and one with
-    --stages, say) never run a stage at once. The OS releases the lock when its process ends, however it ends."""
-    import fcntl
-
-    with open(logs / f"{stage.log_name.removesuffix('.log')}.lock", "w") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            yield False
-            return
-        yield True
+    """Yields whether this invocation holds the stage (runner.unit_lock; its lock file beside the stage's log)."""
+    return unit_lock(logs, stage.log_name.removesuffix(".log"))
 
 
 def run_stage(stage: Stage, logs: Path, timings: dict, log: StageLog) -> None:
@@ -652,14 +443,11 @@ def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
     os.environ.setdefault("WANDB_MODE", "disabled")
     logs = a.out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    invocation = {"id": f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}", "preset": a.preset,
-                  "argv": sys.argv, "commit": git_commit(), "machine": machine(),
-                  "started": time.strftime("%Y-%m-%d %H:%M:%S")}
-    log = StageLog(a.records, invocation, a.out)
+    log = StageLog(a.records, new_invocation(preset=a.preset), a.out)
     timings = read_json(logs / "timings.json") or {}
     by_id = {s.id: s for s in every_stage}
     t_start = time.time()
-    deadline = t_start + a.hours * 3600 if getattr(a, "hours", None) else None
+    sitting = Sitting(getattr(a, "hours", None), "[study] ", t_start)
     history = read_stage_log(a.records)
     for stage in stages:
         if stage.done():
@@ -676,18 +464,14 @@ def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
                 print(f"[study] {stage.id}: waiting for {', '.join(waiting)}", flush=True)
                 log.write(stage, "waiting", note=", ".join(waiting))
                 continue
-            if deadline is not None:
-                left = deadline - time.time()
-                if left <= 0:
-                    print(f"[study] the sitting's {a.hours} h are used: stopping before {stage.id}; the same command "
-                          "goes on from here", flush=True)
-                    log.write(stage, "stopped", note="--hours used")
-                    break
+            if sitting.used():
+                print(f"[study] the sitting's {a.hours} h are used: stopping before {stage.id}; the same command "
+                      "goes on from here", flush=True)
+                log.write(stage, "stopped", note="--hours used")
+                break
+            if stage.kind in EVAL_JSON and sitting.deadline is not None:  # it starts over when stopped
                 need = expected_seconds(stage, PRESETS[a.preset], history)
-                if stage.kind in EVAL_JSON and need > left:
-                    print(f"[study] {stage.id}: expected {need / 60:.0f} min, {left / 60:.0f} min left in this "
-                          "sitting: left for the next (an evaluation starts over when stopped)", flush=True)
-                    log.write(stage, "deferred", note=f"expected {need:.0f} s, {left:.0f} s left")
+                if not sitting.fits(stage.id, need, "an evaluation starts over when stopped", log):
                     continue
             with stage_lock(logs, stage) as ours:
                 if not ours:
@@ -1155,8 +939,7 @@ def stage_seconds(log: list[dict]) -> tuple[dict, dict]:
 def report(a, stages: list[Stage]) -> Path:
     p = {**PRESETS[a.preset], "name": a.preset}
     adopt_logs(a.out, a.records)
-    invocations = [json.loads(line) for line in (a.records / "invocations.jsonl").read_text().splitlines()] \
-        if (a.records / "invocations.jsonl").is_file() else []
+    invocations = read_invocations(a.records)
     if not invocations:
         raise SystemExit(f"no study recorded in {a.records} (no invocations.jsonl): run `python benchmarks/study.py "
                          f"--preset {a.preset} --out {a.out} --records {a.records}` first")

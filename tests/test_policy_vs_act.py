@@ -5,7 +5,9 @@ and current. Also the checks on the demos, the state keys of pretraining and the
 
 import filecmp
 import json
+import shutil
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 import policy_vs_act as pva  # noqa: E402
+from runner import Sitting, StageLog, new_invocation, read_invocations, read_stage_log, unit_lock  # noqa: E402
 
 ENV_STATE = pva.ENV_STATE
 
@@ -290,18 +293,63 @@ def test_a_sitting_starts_a_run_only_if_the_longest_finished_run_of_its_method_f
         (tmp_path / name / "result.json").write_text(json.dumps({"train_seconds": seconds, "eval_seconds": 300.0}))
     a = SimpleNamespace(setting=None, out=tmp_path, readout=None, records=None)
     now = time.time()
+
+    def until(seconds):  # a sitting that ends `seconds` from now
+        return Sitting.until(now + seconds, "[policy_vs_act] ")
+
     # lewm has no run yet: the longest psg_jepa run stands in for it (the same pipeline); ACT has only its own.
     assert pva.expected_run_s(a, "psg") == 2900.0 and pva.expected_run_s(a, "lewm") == 2900.0
     assert pva.expected_run_s(a, "act") is None
-    assert pva.fits_in_sitting(a, "psg", 2, None)  # no --hours: everything runs
-    assert pva.fits_in_sitting(a, "psg", 2, now + 3000)
-    assert not pva.fits_in_sitting(a, "psg", 2, now + 2800)
-    assert "psg_s2: expected 48 min" in capsys.readouterr().out
-    assert pva.fits_in_sitting(a, "psg", 1, now - 10)  # finished: returned from its result, whatever the time
-    assert pva.fits_in_sitting(a, "lewm", 0, now + 3000) and not pva.fits_in_sitting(a, "lewm", 0, now + 60)
-    assert pva.fits_in_sitting(a, "act", 0, now + 60) and not pva.fits_in_sitting(a, "act", 0, now - 1)
+    assert pva.fits_in_sitting(a, "psg", 2, Sitting(None))  # no --hours: everything runs
+    assert pva.fits_in_sitting(a, "psg", 2, until(3000))
+    assert not pva.fits_in_sitting(a, "psg", 2, until(2800))
+    assert "[policy_vs_act] psg_s2: expected 48 min, 47 min left in this sitting: left for the next (the same " \
+           "command goes on from it)" in capsys.readouterr().out
+    assert pva.fits_in_sitting(a, "psg", 1, until(-10))  # finished: returned from its result, whatever the time
+    assert pva.fits_in_sitting(a, "lewm", 0, until(3000)) and not pva.fits_in_sitting(a, "lewm", 0, until(60))
+    assert pva.fits_in_sitting(a, "act", 0, until(60)) and not pva.fits_in_sitting(a, "act", 0, until(-1))
     cls = SimpleNamespace(setting=None, out=tmp_path, readout="cls", records=None)  # the readout runs are timed on their own
-    assert pva.expected_run_s(cls, "psg") == 800.0 and pva.fits_in_sitting(cls, "psg", 1, now + 900)
+    assert pva.expected_run_s(cls, "psg") == 800.0 and pva.fits_in_sitting(cls, "psg", 1, until(900))
+
+
+def test_a_run_another_invocation_is_running_is_skipped_and_every_turn_is_logged(tmp_path, monkeypatch):
+    """The invocation and stage logs beside the records, as the study's: ran, skipped (finished), deferred (does not
+    fit the sitting), busy (another invocation on the same --out holds its lock); the report's glob of the records
+    reads neither log."""
+    from types import SimpleNamespace
+
+    records, out = tmp_path / "records", tmp_path / "out"
+    a = SimpleNamespace(setting=None, out=out, records=records, readout=None, budget_min=None)
+    result = {"method": "psg", "seed": 0, "train_seconds": 2000.0, "eval_seconds": 300.0}
+
+    def fake_run(a, method, seed, preset):  # as one_run finishes: result.json under --out and the record
+        res = {**result, "method": method, "seed": seed}
+        pva.run_results(a).write(pva.run_name(method, seed, None), res)
+        pva.run_records(a).write(pva.run_name(method, seed, None), res)
+        return res
+
+    monkeypatch.setattr(pva, "one_run", fake_run)
+    log = StageLog(records, new_invocation(preset="p", setting=None))
+    pva.run_in_turn(a, "psg", 0, {}, Sitting(None), log)
+    pva.run_in_turn(a, "psg", 0, {}, Sitting(None), log)  # finished now
+    with unit_lock(out / "locks", "psg_s1") as ours:  # as the other invocation's run_in_turn holds it
+        assert ours
+        pva.run_in_turn(a, "psg", 1, {}, Sitting(None), log)
+    pva.run_in_turn(a, "psg", 2, {}, Sitting.until(time.time() + 60), log)  # 38 min expected
+    assert [(e["stage"], e["status"]) for e in read_stage_log(records)] == [
+        ("psg_s0", "ran"), ("psg_s0", "skipped"), ("psg_s1", "busy"), ("psg_s2", "deferred")]
+    assert not (out / "psg_s1").exists() and not (out / "psg_s2").exists()
+    assert [i["preset"] for i in read_invocations(records)] == ["p"]
+    # The records as the driver wrote them before the runner: `<records>/<run>.json` (indent 2, a newline at the
+    # end) and `<out>/<run>/result.json` (no newline); the logs beside them are no runs.
+    assert (records / "psg_s0.json").read_text() == json.dumps(result, indent=2) + "\n"
+    assert (out / "psg_s0" / "result.json").read_text() == json.dumps(result, indent=2)
+    assert {p.name for p in records.iterdir()} == {"psg_s0.json", "invocations.jsonl", "stage_log.jsonl"}
+    assert [r["run"] for r in pva.finished_runs(a)] == ["psg_s0"]
+    shutil.rmtree(out)
+    assert [r["run"] for r in pva.finished_runs(a)] == ["psg_s0"]  # the record alone
+    pva.run_in_turn(a, "psg", 1, {}, Sitting(None), log)  # the lock is free again
+    assert read_stage_log(records)[-1]["stage"] == "psg_s1" and read_stage_log(records)[-1]["status"] == "ran"
 
 
 def test_a_run_kept_only_in_the_records_is_finished_and_its_gone_encoder_is_pretrained_again(tmp_path, monkeypatch):

@@ -1,0 +1,136 @@
+"""benchmarks/runner.py, what study.py and policy_vs_act.py share: a unit's lock refuses a second holder while the
+first holds it and is free after; the sitting refuses a unit that does not fit and accepts one that does; records
+round-trip, written whole or not at all, and a half-written temporary file is never read as a record; the
+invocation and stage logs."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+import runner  # noqa: E402
+from runner import RecordStore, Sitting, StageLog, unit_lock  # noqa: E402
+
+
+def test_a_second_holder_of_a_unit_is_refused_while_the_first_holds_it_and_gets_it_after(tmp_path):
+    locks = tmp_path / "locks"  # made by the first holder
+    with unit_lock(locks, "psg_s0") as first:
+        assert first and (locks / "psg_s0.lock").is_file()
+        with unit_lock(locks, "psg_s0") as second:  # another open of the same lock: refused
+            assert not second
+        with unit_lock(locks, "psg_s1") as other:  # another unit is free
+            assert other
+        # Another process (a second invocation) is refused too.
+        code = (f"import sys; sys.path.insert(0, {str(REPO / 'benchmarks')!r}); from runner import unit_lock\n"
+                f"with unit_lock(__import__('pathlib').Path({str(locks)!r}), 'psg_s0') as ours: print(ours)")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+        assert out.strip() == "False"
+    with unit_lock(locks, "psg_s0") as again:  # released when the first holder's block ended
+        assert again
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "True"
+
+
+def test_a_lock_is_released_when_its_holder_dies(tmp_path):
+    """However the process ends (here SIGKILL, no cleanup at all), the OS releases its lock."""
+    code = (f"import sys, time; sys.path.insert(0, {str(REPO / 'benchmarks')!r}); from runner import unit_lock\n"
+            f"with unit_lock(__import__('pathlib').Path({str(tmp_path)!r}), 'u') as ours:\n"
+            "    print(ours, flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "True"
+        with unit_lock(tmp_path, "u") as ours:
+            assert not ours
+    finally:
+        proc.kill()
+        proc.wait()
+    with unit_lock(tmp_path, "u") as ours:
+        assert ours
+
+
+def test_the_sitting_refuses_a_unit_that_does_not_fit_and_accepts_one_that_does(tmp_path, capsys):
+    log = StageLog(tmp_path, {"id": "inv", "commit": "abc"})
+    sitting = Sitting(1.0, "[x] ")  # an hour from now
+    assert sitting.fits("short", 30 * 60, "it starts over", log)
+    assert sitting.fits("unknown", None, "it starts over", log)  # no time known yet: it starts while time is left
+    assert not sitting.fits("long", 2 * 3600, "it starts over", log)
+    printed = capsys.readouterr().out
+    assert printed == "[x] long: expected 120 min, 60 min left in this sitting: left for the next (it starts over)\n"
+    (entry,) = runner.read_stage_log(tmp_path)  # only the refused unit is logged, as deferred
+    assert (entry["stage"], entry["status"]) == ("long", "deferred")
+    assert entry["note"] == "expected 7200 s, 3600 s left" and entry["invocation"] == "inv"
+    assert not sitting.used() and 3590 < sitting.left() <= 3600
+
+    over = Sitting(1.0, "[x] ", start=time.time() - 3601)  # started over an hour ago
+    assert over.used() and not over.fits("tiny", 1, "why") and not over.fits("unknown", None, "why")
+    assert "[x] unknown: expected ? min, 0 min left" in capsys.readouterr().out
+
+    endless = Sitting(None)  # no --hours: everything fits and nothing is used up
+    assert endless.deadline is None and endless.left() is None and not endless.used()
+    assert endless.fits("long", 1e9, "why", log)
+    assert Sitting.until(time.time() + 120).fits("two minutes", 60, "why")
+
+
+def test_records_round_trip_and_a_half_written_file_is_never_read_as_a_record(tmp_path, monkeypatch):
+    store = RecordStore(tmp_path / "records")
+    rec = {"stage": "probe/ogbench_cube/s0", "result": {"r": [0.5, 0.25]}}
+    path = store.write("probe/ogbench_cube/s0", rec)  # a name with slashes: a path below the folder
+    assert path == tmp_path / "records" / "probe" / "ogbench_cube" / "s0.json"
+    assert store.read("probe/ogbench_cube/s0") == rec and path.read_text() == json.dumps(rec, indent=1) + "\n"
+    assert store.read("probe/ogbench_cube/s1") is None
+
+    # A writer killed after writing part of its temporary file, before the rename: the record is the old one, and
+    # the temporary file is no record.
+    def killed(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        store.write("probe/ogbench_cube/s0", {"stage": "new"})
+    monkeypatch.undo()
+    (left,) = (tmp_path / "records" / "probe" / "ogbench_cube").glob("*.tmp")
+    assert left.name == f"s0.json.{os.getpid()}.tmp"
+    left.write_text('{"stage": "half')  # cut short
+    assert store.read("probe/ogbench_cube/s0") == rec
+    assert store.names("*/*/*") == {"probe/ogbench_cube/s0": path}
+
+    runs = RecordStore(tmp_path / "runs", indent=2)  # policy_vs_act's records, logs beside them
+    runs.write("psg_s0", {"seed": 0})
+    (tmp_path / "runs" / "psg_s1.json.123.tmp").write_text('{"se')
+    for log in ("stage_log.jsonl", "invocations.jsonl"):
+        (tmp_path / "runs" / log).write_text("{}\n")
+    assert list(runs.names("*_s*")) == ["psg_s0"] and list(runs.names()) == ["psg_s0"]
+    assert runs.read("psg_s1") is None
+
+    results = RecordStore(tmp_path / "out", "{name}/result.json", indent=2, end="")  # one folder per run
+    results.write("act_s1", {"seed": 1})
+    (tmp_path / "out" / "act_s2").mkdir()  # a run under way: no result yet
+    assert results.names("*_s*") == {"act_s1": tmp_path / "out" / "act_s1" / "result.json"}
+    assert (tmp_path / "out" / "act_s1" / "result.json").read_text() == json.dumps({"seed": 1}, indent=2)
+
+    none = RecordStore(None)  # no records folder: nothing is read or written
+    assert none.names() == {} and none.read("x") is None and none.write("x", {}) is None
+
+
+def test_the_logs_have_a_line_per_invocation_and_per_unit_and_old_logs_are_adopted(tmp_path):
+    records, out = tmp_path / "records", tmp_path / "out"
+    out.mkdir()
+    (out / "stage_log.jsonl").write_text(json.dumps({"invocation": "old", "stage": "a", "status": "ran"}) + "\n")
+    invocation = runner.new_invocation(preset="cpu")
+    assert list(invocation)[:2] == ["id", "preset"] and {"argv", "commit", "machine", "started"} <= set(invocation)
+    log = StageLog(records, invocation, out)
+    log.write("b", "ran", 12.34)
+    log.write(type("Stage", (), {"id": "c/d"})(), "busy", note="run by another invocation")  # a stage: its id
+    assert [(e["invocation"], e["stage"], e["status"]) for e in runner.read_stage_log(records)] == [
+        ("old", "a", "ran"), (invocation["id"], "b", "ran"), (invocation["id"], "c/d", "busy")]
+    assert runner.read_stage_log(records)[1]["seconds"] == 12.3
+    assert not (out / "stage_log.jsonl").exists() and (out / "stage_log.jsonl.adopted").is_file()
+    assert [i["id"] for i in runner.read_invocations(records)] == [invocation["id"]]
+    assert runner.read_stage_log(tmp_path / "none") == [] and runner.read_invocations(tmp_path / "none") == []
