@@ -330,6 +330,24 @@ def pretrained_encoder(a, method: str, seed: int, preset: dict, data: list[str],
         flags = [f for f in flags if f.startswith(RANDOM_ENCODER_FLAGS)]
     digest = hashlib.sha256(json.dumps([flags, a.episodes, str(a.pretrain_root)]).encode()).hexdigest()[:8]
     wm = a.out / "encoders" / f"{method}_s{seed}_{digest}"
+    waited = False
+    while True:  # two runs that share the encoder (two settings, two invocations) pretrain it once
+        with unit_lock(a.out / "locks", f"encoder_{wm.name}") as ours:
+            if ours:
+                return _pretrain_encoder(a, method, seed, wm, flags, data, common)
+        if not waited:
+            print(f"[policy_vs_act] the {method} encoder of seed {seed} is being pretrained by another invocation: "
+                  "waiting for it", flush=True)
+            waited = True
+        time.sleep(ENCODER_WAIT_S)
+
+
+ENCODER_WAIT_S = 30.0
+
+
+def _pretrain_encoder(a, method: str, seed: int, wm: Path, flags: list[str], data: list[str], common: list[str]
+                      ) -> tuple[Path, float]:
+    """pretrained_encoder's work, under the encoder's lock."""
     done = wm / "done.json"
     if done.is_file():
         record = json.loads(done.read_text())
