@@ -258,19 +258,26 @@ class ScriptedExpert:
 
     # -- shared pieces ---------------------------------------------------------------------------------------------
     def _pick(self, obj: str, offset: np.ndarray, rot: np.ndarray = R_DOWN, lift_z: float = 1.10,
-              approach: float = 0.08, width: float | None = None, tries: int = 2):
-        """Top-down grasp of ``obj`` with the eef at ``obj origin + offset``, then lift to ``lift_z``.
-        Returns whether the object is held (re-tries once where the grasp missed)."""
+              approach: float = 0.08, width: float | None = None, tries: int = 2, transit_z: float | None = None,
+              back: np.ndarray = np.array([0.0, 0.0, 1.0])):
+        """Grasp ``obj`` with the eef at ``obj origin + offset``, coming in along ``-back`` (top-down by default)
+        from ``approach`` m away, then back out the same way and lift to ``lift_z``. ``transit_z``: first go over the
+        approach point at that height. Returns whether the object is held (re-tries once where the grasp missed)."""
+        grasp = lambda: self._body(obj) + offset
+        pre = lambda: grasp() + approach * back
+        if transit_z is not None:
+            yield from self._move("transit", lambda: np.r_[pre()[:2], transit_z], OPEN, rot, tol=0.015,
+                                  max_steps=80)
         for attempt in range(tries):
-            grasp = lambda: self._body(obj) + offset
             pre_grip = OPEN if width is None else self._grip_to(width)
-            yield from self._move("approach", lambda: grasp() + [0, 0, approach], pre_grip, rot, tol=0.012,
-                                  max_steps=100)
+            yield from self._move("approach", pre, pre_grip, rot, tol=0.012, max_steps=100)
             yield from self._move("descend", grasp, None, tol=0.006, max_steps=50, speed=0.5)
             yield from self._hold("close", 10, CLOSED)
             if self._grasping(obj):
                 break
-            yield from self._move("regrasp", lambda: self._eef() + [0, 0, 0.03], OPEN, tol=0.01, max_steps=15)
+            yield from self._move("regrasp", self._eef() + 0.03 * back, OPEN, tol=0.01, max_steps=15)
+        if back[2] < 0.99:
+            yield from self._move("withdraw", self._eef() + approach * back, CLOSED, tol=0.015, max_steps=30)
         yield from self._move("lift", lambda: np.r_[self._eef()[:2], lift_z], CLOSED, tol=0.02, max_steps=60)
         return self._grasping(obj)
 
@@ -430,12 +437,48 @@ class OpenDrawerExpert(ScriptedExpert):
         yield from self._move("pull", start + self.pull * out, CLOSED, tol=0.005, max_steps=80, speed=0.5,
                               until=lambda: self._opening() < self.open_below)
         yield from self._hold("release", 8, OPEN)
-        yield from self._move("back_off", lambda: self._eef() - 0.06 * point + [0, 0, 0.03], OPEN, tol=0.015,
+        yield from self._move("back_off", self._eef() - 0.06 * point + [0, 0, 0.03], OPEN, tol=0.015,
                               max_steps=30)
 
     def _script(self):
         yield from self._open_drawer()
 
+
+@dataclass
+class TopDrawerBowlExpert(OpenDrawerExpert):
+    """"open the top drawer and put the bowl inside": LIBERO's In(bowl, wooden_cabinet_1_top_region) is the bowl's
+    origin inside the region's box (10.2 x 7.6 cm half extents, -4..+3 cm in z), which rides with the drawer. Open the
+    top drawer as above, then pick the bowl by its rim and set it into the drawer's open part.
+
+    The open drawer's corner hangs over the bowl (its floor 10 cm above the bowl's rim): a vertical gripper would hit
+    it with its 20 cm hand on the way down or up. So the rim is grasped with the gripper pointing 45 deg down towards
+    the bowl's centre (-y), coming in and backing out along that axis: the hand then leans away from the drawer."""
+
+    task: str = "open_the_top_drawer_and_put_the_bowl_inside"
+    level: str = "top"
+    bowl: str = "akita_black_bowl_1"
+    lift_z: float = 1.20
+    transit_z: float = 1.22
+    drop: float = 0.01
+    tilt: float = np.radians(45)
+    rim_grasp: tuple = (0.0, 0.049, 0.037)
+
+    def _target(self) -> np.ndarray:
+        _, out = self._drawer()
+        # The region's centre is the drawer's; 0.5 cm further in keeps the held rim's outer finger off the drawer's
+        # front wall. The drawer's floor is 2.7 cm below the region's centre.
+        return self._site(f"{self.cabinet}_{self.level}_region") - 0.005 * out + [0.0, 0.0, -0.022]
+
+    def _script(self):
+        yield from self._open_drawer()
+        point = np.array([0.0, -np.sin(self.tilt), -np.cos(self.tilt)])
+        rot = _pointing(point)
+        yield from self._move("reorient", np.r_[self._eef()[:2] + [-0.03, 0.05], self.transit_z], OPEN, rot,
+                              tol=0.02, rot_tol=0.1, max_steps=40)
+        # Half open: fully open, the lower (outer) finger would reach the table before the pads reach the rim.
+        yield from self._pick(self.bowl, np.array(self.rim_grasp), rot, lift_z=self.lift_z, transit_z=self.transit_z,
+                              back=-point, width=0.0)
+        yield from self._place(self.bowl, self._target, self.lift_z, self.drop)
 
 def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
     """LIBERO's own env of a LIBERO-Goal task (hf-libero's benchmark API), and the task's init states."""
@@ -464,6 +507,7 @@ def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
 
 EXPERTS = {
     "open_the_middle_drawer_of_the_cabinet": OpenDrawerExpert,
+    "open_the_top_drawer_and_put_the_bowl_inside": TopDrawerBowlExpert,
     "turn_on_the_stove": TurnOnStoveExpert,
     "put_the_bowl_on_the_plate": BowlOnPlateExpert,
     "put_the_bowl_on_the_stove": BowlOnStoveExpert,
