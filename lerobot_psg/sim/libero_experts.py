@@ -480,6 +480,131 @@ class TopDrawerBowlExpert(OpenDrawerExpert):
                               back=-point, width=0.0)
         yield from self._place(self.bowl, self._target, self.lift_z, self.drop)
 
+def _pusher_rot(u: np.ndarray, lean: float, current: np.ndarray) -> np.ndarray:
+    """Gripper orientation for pushing along the horizontal ``u``: the closed fingers' thin side towards ``u``
+    (closing axis horizontal, across ``u``), tilted ``lean`` rad back from vertical, so that the hand leans over
+    the pushed object (and away from what is behind the pusher). Of the two such orientations (closing axis one way
+    or the other), the one nearer the ``current`` one: the other may lie beyond the wrist's joint range."""
+    u = np.array([u[0], u[1], 0.0]) / np.linalg.norm(u[:2])
+    d = -np.sin(lean) * u - np.cos(lean) * np.array([0.0, 0.0, 1.0])
+    c = np.cross([0.0, 0.0, 1.0], u)
+    if c @ current[:, 0] < 0:
+        c = -c
+    return np.stack([c, np.cross(d, c), d], axis=1)
+
+
+@dataclass
+class PushPlateExpert(ScriptedExpert):
+    """"push the plate to the front of the stove": On(plate, main_table_stove_front_region) is the plate's origin
+    within the region's 4 x 4 cm half extents (over the table, in contact with it). The plate (its rim's edge 6.7 cm
+    from its centre, 1.5 cm up) is pushed at that edge by the closed fingers, closed loop: each step the pusher aims
+    at the plate's far side from the next waypoint and presses on towards it. The cream cheese sits just in front of
+    the region, between it and the plate: the plate goes round it on its right (+x), up (+y), then left (-x).
+    While it pushes up, the gripper leans 35 deg away from the plate, so that the hand stays above the bottom
+    drawer's handle behind it."""
+
+    task: str = "push_the_plate_to_the_front_of_the_stove"
+    plate: str = "plate_1"
+    cheese: str = "cream_cheese_1"
+    region: str = "main_table_stove_front_region"
+    standoff: float = 0.081  # plate centre to eef before pushing (rim edge 6.7 cm, the fingers 1 cm, 0.4 cm)
+    push_z: float = 0.914  # eef height: fingertips at 0.905, below the rim's edge (0.913-0.917)
+    press: float = 0.03  # m past the stand-off point the pusher is driven to; the plate follows
+    lean: float = 0.0
+    clearance: float = 0.012  # between the plate's rim and the cheese when going round it
+    max_push_steps: int = 120
+
+    def _waypoints(self):
+        """Round the cheese: to its right, up to the region's height, then to the region's centre."""
+        region = self._site(self.region)[:2]
+        cheese = self._body(self.cheese)[:2]
+        rim = 0.067
+        x_right = cheese[0] + 0.041 + rim + self.clearance  # the cheese is 8.2 x 4.2 cm, long side along x
+        y_up = min(max(region[1] + 0.015, cheese[1] + 0.021 + rim + self.clearance), region[1] + 0.03)
+        plate = self._body(self.plate)[:2]
+        x_a = max(plate[0], x_right)
+        return [np.array([x_a, cheese[1] - 0.021 - rim - self.clearance]), np.array([x_a, y_up]),
+                np.array([region[0], y_up])]
+
+    def _push_to(self, name: str, waypoint: np.ndarray, tol: float):
+        """Push the plate's origin to ``waypoint`` (xy) within ``tol``; returns whether it got there."""
+        def direction() -> np.ndarray:
+            d = waypoint - self._body(self.plate)[:2]
+            return d / max(np.linalg.norm(d), 1e-6)
+
+        def pusher(lift: float = 0.0) -> np.ndarray:
+            return np.r_[self._body(self.plate)[:2] - direction() * self.standoff, self.push_z + lift]
+
+        if np.linalg.norm(waypoint - self._body(self.plate)[:2]) < tol:
+            return True
+        rot = _pusher_rot(direction(), self.lean, self._ee_rot())
+        for attempt in range(3):
+            # behind the plate from above (not through it)
+            yield from self._move(f"{name}_above", lambda: pusher(0.05), CLOSED, rot, tol=0.01, max_steps=60,
+                                  still=True)
+            yield from self._move(f"{name}_down", pusher, CLOSED, tol=0.006, max_steps=40, speed=0.5)
+            for t in range(self.max_push_steps):
+                d = waypoint - self._body(self.plate)[:2]
+                if np.linalg.norm(d) < tol:
+                    return True
+                u = d / np.linalg.norm(d)
+                behind = pusher()
+                off = self._eef()[:2] - behind[:2]
+                if np.linalg.norm(off - (off @ u) * u) > 0.03:  # slid off the plate's side: round again, from above
+                    break
+                self.phase, self.t_phase = name, t + 1
+                yield self._action(behind + np.r_[u * self.press, 0.0], self._rot, CLOSED, 0.5)
+            else:
+                return False
+            yield from self._move(f"{name}_up", self._eef() + [0, 0, 0.05], CLOSED, tol=0.01, max_steps=20)
+        return False
+
+    def _script(self):
+        for k, waypoint in enumerate(self._waypoints()[2:]):
+            last = k == 2
+            yield from self._push_to(f"push{k}", waypoint, tol=0.01 if last else 0.02)
+            yield from self._move("up", self._eef() + [0, 0, 0.05], CLOSED, tol=0.01, max_steps=20)
+
+def _rot_x(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+@dataclass
+class BottleOnRackExpert(ScriptedExpert):
+    """"put the wine bottle on the rack": On(wine_bottle, wine_rack_1_top_region) is the bottle's origin (its
+    bottom) in the region's box on the rack's upper shelf, which slopes up 27 deg towards -y with a lip at its low
+    edge: 0-10 cm upslope of the lip, within 2.2 cm of the shelf's plane, within 10 cm along x; the bottle touching
+    the rack. That is the bottle lying along x on the shelf against the lip.
+
+    Grasp the neck top-down, lift, turn the gripper to point along -x, back towards the robot (pointing away from
+    it, +x, is past the wrist's joint range): the bottle then lies along x, its bottom towards the robot, and the
+    hand is beyond the shelf's +x end. Rolled so that the fingers lie parallel to the sloping shelf, it lets the
+    bottle go a few cm above the shelf, upslope of the lip: the bottle drops and rolls against the lip."""
+
+    task: str = "put_the_wine_bottle_on_the_rack"
+    bottle: str = "wine_bottle_1"
+    region: str = "wine_rack_1_top_region"
+    lift_z: float = 1.32
+    release: tuple = (-0.01, -0.03, 0.05)  # the bottle's bottom at release, from the region's centre (world frame)
+
+    def _script(self):
+        yield from self._pick(self.bottle, BOTTLE_NECK_GRASP, lift_z=self.lift_z)
+        shelf = np.array(self._sim.data.get_site_xmat(self.region))[:, 2]  # the shelf's upslope direction
+        roll = np.arctan2(-shelf[2], -shelf[1])  # turn the hand's long axis (world y once pointing +x) along it
+        rot = _rot_x(roll) @ _rot_y(np.pi / 2) @ R_DOWN
+        yield from self._move("turn", lambda: np.r_[self._eef()[:2], self.lift_z], CLOSED, rot, tol=0.03,
+                              rot_tol=0.08, max_steps=60)
+        target = lambda: self._site(self.region) + np.array(self.release)
+        off = self._body(self.bottle) - self._eef()
+        yield from self._move("carry", lambda: target() - off + [0, 0, 0.06], CLOSED, tol=0.015, max_steps=80,
+                              speed=0.6)
+        off = self._body(self.bottle) - self._eef()
+        yield from self._move("lower", lambda: target() - off, CLOSED, tol=0.008, max_steps=40, speed=0.3)
+        yield from self._hold("release", 8, OPEN)
+        yield from self._move("retreat", self._eef() + [0.08, 0.0, 0.06], OPEN, tol=0.02, max_steps=30)
+
+
 def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
     """LIBERO's own env of a LIBERO-Goal task (hf-libero's benchmark API), and the task's init states."""
     import os
@@ -508,12 +633,14 @@ def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
 EXPERTS = {
     "open_the_middle_drawer_of_the_cabinet": OpenDrawerExpert,
     "open_the_top_drawer_and_put_the_bowl_inside": TopDrawerBowlExpert,
+    "push_the_plate_to_the_front_of_the_stove": PushPlateExpert,
     "turn_on_the_stove": TurnOnStoveExpert,
     "put_the_bowl_on_the_plate": BowlOnPlateExpert,
     "put_the_bowl_on_the_stove": BowlOnStoveExpert,
     "put_the_bowl_on_top_of_the_cabinet": BowlOnCabinetExpert,
     "put_the_cream_cheese_in_the_bowl": CreamCheeseInBowlExpert,
     "put_the_wine_bottle_on_top_of_the_cabinet": BottleOnCabinetExpert,
+    "put_the_wine_bottle_on_the_rack": BottleOnRackExpert,
 }
 
 
