@@ -457,7 +457,7 @@ class TopDrawerBowlExpert(OpenDrawerExpert):
     task: str = "open_the_top_drawer_and_put_the_bowl_inside"
     level: str = "top"
     bowl: str = "akita_black_bowl_1"
-    lift_z: float = 1.20
+    lift_z: float = 1.25  # carried with its bottom 4 cm or more over the open drawer's front wall (1.12)
     transit_z: float = 1.22
     drop: float = 0.01
     tilt: float = np.radians(45)
