@@ -480,90 +480,103 @@ class TopDrawerBowlExpert(OpenDrawerExpert):
                               back=-point, width=0.0)
         yield from self._place(self.bowl, self._target, self.lift_z, self.drop)
 
-def _pusher_rot(u: np.ndarray, lean: float, current: np.ndarray) -> np.ndarray:
-    """Gripper orientation for pushing along the horizontal ``u``: the closed fingers' thin side towards ``u``
-    (closing axis horizontal, across ``u``), tilted ``lean`` rad back from vertical, so that the hand leans over
-    the pushed object (and away from what is behind the pusher). Of the two such orientations (closing axis one way
-    or the other), the one nearer the ``current`` one: the other may lie beyond the wrist's joint range."""
-    u = np.array([u[0], u[1], 0.0]) / np.linalg.norm(u[:2])
-    d = -np.sin(lean) * u - np.cos(lean) * np.array([0.0, 0.0, 1.0])
-    c = np.cross([0.0, 0.0, 1.0], u)
-    if c @ current[:, 0] < 0:
-        c = -c
-    return np.stack([c, np.cross(d, c), d], axis=1)
-
-
 @dataclass
 class PushPlateExpert(ScriptedExpert):
     """"push the plate to the front of the stove": On(plate, main_table_stove_front_region) is the plate's origin
-    within the region's 4 x 4 cm half extents (over the table, in contact with it). The plate (its rim's edge 6.7 cm
-    from its centre, 1.5 cm up) is pushed at that edge by the closed fingers, closed loop: each step the pusher aims
-    at the plate's far side from the next waypoint and presses on towards it. The cream cheese sits just in front of
-    the region, between it and the plate: the plate goes round it on its right (+x), up (+y), then left (-x).
-    While it pushes up, the gripper leans 35 deg away from the plate, so that the hand stays above the bottom
-    drawer's handle behind it."""
+    within the region's 4 x 4 cm half extents (over the table, in contact with it).
+
+    Pushed from inside: the closed fingers stand on the plate's floor and press outwards and down against the inner
+    slope of its rim (22 deg) on the side facing the next waypoint; the plate slides along (from outside, the
+    fingers ride over or under the rim's thin edge, and the wrist meets the cabinet's top handle behind the plate).
+    The cream cheese sits just in front of the region, between it and the plate: the plate goes round it on its
+    right (+x), up (+y), then left (-x)."""
 
     task: str = "push_the_plate_to_the_front_of_the_stove"
     plate: str = "plate_1"
     cheese: str = "cream_cheese_1"
     region: str = "main_table_stove_front_region"
-    standoff: float = 0.081  # plate centre to eef before pushing (rim edge 6.7 cm, the fingers 1 cm, 0.4 cm)
-    push_z: float = 0.914  # eef height: fingertips at 0.905, below the rim's edge (0.913-0.917)
-    press: float = 0.03  # m past the stand-off point the pusher is driven to; the plate follows
-    lean: float = 0.0
+    floor_z: float = 0.908  # the plate's floor (its top, at the centre)
+    press_z: float = 0.908  # eef target height: fingertips 1 cm into the plate's floor, pressing down
+    reach: float = 0.045  # how far from the plate's centre, towards the waypoint, the fingers are driven
+    press_z_left: float = 0.909
+    reach_left: float = 0.045
+    facing: tuple = (-1.0, 0.0)  # where the pads face, all along (turning on the plate drags it)
     clearance: float = 0.012  # between the plate's rim and the cheese when going round it
-    max_push_steps: int = 120
+    max_push_steps: int = 100
+    drag_speed: float = 0.7
 
-    def _waypoints(self):
-        """Round the cheese: to its right, up to the region's height, then to the region's centre."""
+    def _waypoints(self) -> list[np.ndarray]:
+        """Round the cheese: to its right, up to just past it (still inside the region's y range: the cheese's far
+        edge is 1.7-3.9 cm short of the region's), then left to the region's centre."""
         region = self._site(self.region)[:2]
         cheese = self._body(self.cheese)[:2]
         rim = 0.067
         x_right = cheese[0] + 0.041 + rim + self.clearance  # the cheese is 8.2 x 4.2 cm, long side along x
-        y_up = min(max(region[1] + 0.015, cheese[1] + 0.021 + rim + self.clearance), region[1] + 0.03)
-        plate = self._body(self.plate)[:2]
-        x_a = max(plate[0], x_right)
+        y_up = float(np.clip(cheese[1] + 0.021 + rim + self.clearance, region[1], region[1] + 0.035))
+        x_a = max(self._body(self.plate)[0], x_right)
         return [np.array([x_a, cheese[1] - 0.021 - rim - self.clearance]), np.array([x_a, y_up]),
                 np.array([region[0], y_up])]
 
-    def _push_to(self, name: str, waypoint: np.ndarray, tol: float):
-        """Push the plate's origin to ``waypoint`` (xy) within ``tol``; returns whether it got there."""
-        def direction() -> np.ndarray:
-            d = waypoint - self._body(self.plate)[:2]
-            return d / max(np.linalg.norm(d), 1e-6)
+    def _drag_rot(self, u: np.ndarray) -> np.ndarray:
+        """Pointing down, the fingers' closing axis across ``u``: then the pads (friction 2, the fingers' bodies 1)
+        face the rim. Of the two such yaws, the one nearer the current orientation."""
+        yaw = np.arctan2(u[1], u[0])
+        options = [_rot_z(yaw + k * np.pi) @ R_DOWN for k in (0, 1)]
+        cur = self._ee_rot()
+        return min(options, key=lambda r: np.linalg.norm(_axis_angle(r @ cur.T)))
 
-        def pusher(lift: float = 0.0) -> np.ndarray:
-            return np.r_[self._body(self.plate)[:2] - direction() * self.standoff, self.push_z + lift]
-
-        if np.linalg.norm(waypoint - self._body(self.plate)[:2]) < tol:
+    def _drag_to(self, name: str, waypoint: np.ndarray, tol: float, press_z: float, reach: float, facing=None,
+                 fresh: bool = False):
+        """Drag the plate's origin to ``waypoint`` (xy) within ``tol``, the fingers pressed down to ``press_z`` and
+        driven ``reach`` m from the plate's centre towards the waypoint; returns whether it got there. ``facing``:
+        the direction the pads face (default: towards the waypoint). ``fresh``: start from the plate's centre
+        (lift the fingers out and set them down again): dragged across the floor to the other side of the rim, the
+        fingers drag the plate along with them."""
+        plate = lambda: self._body(self.plate)[:2]
+        d0 = waypoint - plate()
+        if np.linalg.norm(d0) < tol:
             return True
-        rot = _pusher_rot(direction(), self.lean, self._ee_rot())
+        rot = self._drag_rot(np.asarray(facing if facing is not None else d0 / np.linalg.norm(d0), float))
         for attempt in range(3):
-            # behind the plate from above (not through it)
-            yield from self._move(f"{name}_above", lambda: pusher(0.05), CLOSED, rot, tol=0.01, max_steps=60,
-                                  still=True)
-            yield from self._move(f"{name}_down", pusher, CLOSED, tol=0.006, max_steps=40, speed=0.5)
+            if np.linalg.norm(waypoint - plate()) < tol:
+                return True
+            inside = np.linalg.norm(self._eef()[:2] - plate()) < 0.03 and self._eef()[2] < press_z + 0.03
+            if attempt or fresh or not inside:  # in from above, onto the plate's floor
+                yield from self._move(f"{name}_above", lambda: np.r_[plate(), press_z + 0.04], CLOSED, rot,
+                                      tol=0.01, rot_tol=0.1, max_steps=60, still=attempt == 0 and not fresh)
+                yield from self._move(f"{name}_down", lambda: np.r_[plate(), press_z], CLOSED, tol=0.004,
+                                      max_steps=30, speed=0.4)
+            elif np.linalg.norm(_axis_angle(rot @ self._ee_rot().T)) > 0.1:  # turn on the spot, just off the floor
+                yield from self._move(f"{name}_turn", lambda: np.r_[plate(), self.floor_z + 0.012], CLOSED, rot,
+                                      tol=0.01, rot_tol=0.1, max_steps=40)
+            gaps = []
             for t in range(self.max_push_steps):
-                d = waypoint - self._body(self.plate)[:2]
-                if np.linalg.norm(d) < tol:
+                d = waypoint - plate()
+                gaps.append(np.linalg.norm(d))
+                if gaps[-1] < tol:
                     return True
-                u = d / np.linalg.norm(d)
-                behind = pusher()
-                off = self._eef()[:2] - behind[:2]
-                if np.linalg.norm(off - (off @ u) * u) > 0.03:  # slid off the plate's side: round again, from above
+                if np.linalg.norm(self._eef()[:2] - plate()) > 0.06:  # lost the plate: back in from above
+                    break
+                if t >= 10 and gaps[-11] - gaps[-1] < 0.006:  # the fingers climbed onto the rim: set them again
                     break
                 self.phase, self.t_phase = name, t + 1
-                yield self._action(behind + np.r_[u * self.press, 0.0], self._rot, CLOSED, 0.5)
+                u = d / np.linalg.norm(d)
+                yield self._action(np.r_[plate() + u * reach, press_z], self._rot, CLOSED, self.drag_speed)
             else:
                 return False
-            yield from self._move(f"{name}_up", self._eef() + [0, 0, 0.05], CLOSED, tol=0.01, max_steps=20)
+            yield from self._move(f"{name}_up", self._eef() + [0, 0, 0.03], CLOSED, tol=0.01, max_steps=15)
         return False
 
     def _script(self):
-        for k, waypoint in enumerate(self._waypoints()[2:]):
-            last = k == 2
-            yield from self._push_to(f"push{k}", waypoint, tol=0.01 if last else 0.02)
-            yield from self._move("up", self._eef() + [0, 0, 0.05], CLOSED, tol=0.01, max_steps=20)
+        right, up, left = self._waypoints()
+        # Up (+y) the fingers drag best lightly pressed and deep in the rim's slope, left (-x) pressed harder and
+        # nearer the slope's foot (else they climb the slope onto the rim). The pads face +y for both legs up.
+        yield from self._drag_to("push0", right, 0.015, self.press_z, self.reach, facing=self.facing)
+        yield from self._drag_to("push1", up, 0.006, self.press_z, self.reach, facing=self.facing)
+        yield from self._move("lift", self._eef() + [0, 0, 0.03], CLOSED, tol=0.01, max_steps=10)
+        yield from self._drag_to("push2", left, 0.01, self.press_z_left, self.reach_left, facing=self.facing,
+                                 fresh=True)
+        yield from self._move("up", self._eef() + [0, 0, 0.06], CLOSED, tol=0.01, max_steps=20)
 
 def _rot_x(theta: float) -> np.ndarray:
     c, s = np.cos(theta), np.sin(theta)
