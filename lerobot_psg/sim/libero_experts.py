@@ -542,10 +542,10 @@ class PushPlateExpert(ScriptedExpert):
                 return True
             inside = np.linalg.norm(self._eef()[:2] - plate()) < 0.03 and self._eef()[2] < press_z + 0.03
             if attempt or fresh or not inside:  # in from above, onto the plate's floor
-                yield from self._move(f"{name}_above", lambda: np.r_[plate(), press_z + 0.04], CLOSED, rot,
+                yield from self._move(f"{name}_above", lambda: np.r_[plate(), press_z + 0.035], CLOSED, rot,
                                       tol=0.01, rot_tol=0.1, max_steps=60, still=attempt == 0 and not fresh)
-                yield from self._move(f"{name}_down", lambda: np.r_[plate(), press_z], CLOSED, tol=0.004,
-                                      max_steps=30, speed=0.4)
+                yield from self._move(f"{name}_down", lambda: np.r_[plate(), press_z], CLOSED, tol=0.006,
+                                      max_steps=30, speed=0.6)
             elif np.linalg.norm(_axis_angle(rot @ self._ee_rot().T)) > 0.1:  # turn on the spot, just off the floor
                 yield from self._move(f"{name}_turn", lambda: np.r_[plate(), self.floor_z + 0.012], CLOSED, rot,
                                       tol=0.01, rot_tol=0.1, max_steps=40)
