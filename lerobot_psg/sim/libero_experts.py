@@ -122,7 +122,6 @@ class TurnOnStoveExpert:
 # The gripper pointing down, fingers closing along world y (the eef frame's x axis is world y, its z axis world -z).
 R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 PAD_BACK = 0.004  # the finger pads' centre sits this far behind the eef site (grip_site), along the pointing axis
-OPEN_WIDTH = 0.077  # finger joint gap when open (qpos[0] - qpos[1])
 
 
 def _rot_y(theta: float) -> np.ndarray:
@@ -191,10 +190,6 @@ class ScriptedExpert:
 
     def _geom(self, name: str) -> np.ndarray:
         return np.array(self._sim.data.geom_xpos[self._sim.model.geom_name2id(name)])
-
-    def _width(self) -> float:
-        q = self._sim.data.qpos[self._e.robots[0]._ref_gripper_joint_pos_indexes]
-        return float(q[0] - q[1])
 
     def _grasping(self, obj: str) -> bool:
         """Both fingers (pad or finger body) touch the object: robosuite's grasp check, which counts pads only, misses
