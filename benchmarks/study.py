@@ -695,7 +695,7 @@ def plan_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
             and not s.id.endswith(("/ablations", "/oracles", "/cem_lewm"))]
     runs = [r for r in runs if r]
     if not runs:
-        return ["Planning with the encoders: not measured yet."]
+        return ["Planning with the encoders: not measured yet.", "", *cem_lewm_section(p, env, stages)]
     cfg = runs[0]["config"]
     epochs, fractions = cfg["epochs"].split(","), cfg["data_fractions"].split(",")
     out = []
