@@ -206,3 +206,35 @@ def test_stove_expert_turns_on_the_stove():
             assert steps < 200
     finally:
         env.close()
+
+
+def test_goal_experts_cover_the_suite():
+    """A scripted expert for each of the 10 LIBERO-Goal tasks, by the task names the benchmark gives."""
+    from lerobot_psg.sim.libero_experts import EXPERTS
+    from lerobot_psg.sim.libero_offline import setup_libero_offline
+
+    setup_libero_offline()
+    from libero.libero import benchmark
+
+    names = [t.name for t in benchmark.get_benchmark_dict()["libero_goal"]().tasks]
+    assert sorted(EXPERTS) == sorted(names)
+    assert all(EXPERTS[n]().task == n for n in names)
+
+
+def test_bowl_on_stove_expert_succeeds():
+    """One of the pick-and-place experts (the bowl grasped by its rim) for one episode, physics-only env: the
+    fastest of them (about 85 steps); `python -m lerobot_psg.sim.libero_experts --task <name>` measures any."""
+    from lerobot_psg.sim.libero_experts import EXPERTS, make_goal_env, run_episode
+
+    env, inits, language = make_goal_env("put_the_bowl_on_the_stove")
+    try:
+        assert language == "put the bowl on the stove"
+        env.reset()
+        env.set_init_state(inits[0])
+        assert not env.check_success()
+        expert = EXPERTS["put_the_bowl_on_the_stove"]()
+        ok, steps = run_episode(env, expert, inits[0], max_steps=300)
+        assert ok, f"no success in {steps} steps (expert phase {expert.phase})"
+        assert steps < 150
+    finally:
+        env.close()

@@ -4,7 +4,10 @@ They are demonstrators, not policies: they read object poses and joint angles fr
 LeRobot's ``LiberoEnv`` and LIBERO's envs take: ``[dx, dy, dz, dax, day, daz, gripper]`` in [-1, 1], where robosuite's
 OSC_POSE scales 1 to 5 cm and 0.5 rad of goal offset (world frame) and the gripper is -1 open, +1 closed.
 
-``python -m lerobot_psg.sim.libero_experts --episodes 5`` measures an expert's success over the task's init states.
+``EXPERTS`` maps each of the 10 LIBERO-Goal task names to its expert class (``EXPERTS[name]()``, then ``reset(env)``
+and ``act(env)`` once a step; ``env`` is LeRobot's ``LiberoEnv`` or LIBERO's own env).
+``python -m lerobot_psg.sim.libero_experts --task <name> --episodes 10`` measures an expert's success over the task's
+init states (docs/libero_offline.md has the numbers).
 """
 
 from __future__ import annotations
@@ -188,9 +191,6 @@ class ScriptedExpert:
     def _site(self, name: str) -> np.ndarray:
         return np.array(self._sim.data.get_site_xpos(name))
 
-    def _geom(self, name: str) -> np.ndarray:
-        return np.array(self._sim.data.geom_xpos[self._sim.model.geom_name2id(name)])
-
     def _grasping(self, obj: str) -> bool:
         """Both fingers (pad or finger body) touch the object: robosuite's grasp check, which counts pads only, misses
         the bowl's slanted rim, pinched between one finger's pad and the other finger's side."""
@@ -253,18 +253,20 @@ class ScriptedExpert:
 
     # -- shared pieces ---------------------------------------------------------------------------------------------
     def _pick(self, obj: str, offset: np.ndarray, rot: np.ndarray = R_DOWN, lift_z: float = 1.10,
-              approach: float = 0.08, width: float | None = None, tries: int = 2, transit_z: float | None = None,
+              approach: float = 0.08, open_level: float | None = None, tries: int = 2,
+              transit_z: float | None = None,
               back: np.ndarray = np.array([0.0, 0.0, 1.0])):
         """Grasp ``obj`` with the eef at ``obj origin + offset``, coming in along ``-back`` (top-down by default)
         from ``approach`` m away, then back out the same way and lift to ``lift_z``. ``transit_z``: first go over the
-        approach point at that height. Returns whether the object is held (re-tries once where the grasp missed)."""
+        approach point at that height. ``open_level``: come in part-open (``_grip_to``), not fully open. Returns
+        whether the object is held (re-tries once where the grasp missed)."""
         grasp = lambda: self._body(obj) + offset
         pre = lambda: grasp() + approach * back
         if transit_z is not None:
             yield from self._move("transit", lambda: np.r_[pre()[:2], transit_z], OPEN, rot, tol=0.015,
                                   max_steps=80)
         for attempt in range(tries):
-            pre_grip = OPEN if width is None else self._grip_to(width)
+            pre_grip = OPEN if open_level is None else self._grip_to(open_level)
             yield from self._move("approach", pre, pre_grip, rot, tol=0.012, max_steps=100)
             yield from self._move("descend", grasp, None, tol=0.006, max_steps=50, speed=0.5)
             yield from self._hold("close", 10, CLOSED)
@@ -472,7 +474,7 @@ class TopDrawerBowlExpert(OpenDrawerExpert):
                               tol=0.02, rot_tol=0.1, max_steps=40)
         # Half open: fully open, the lower (outer) finger would reach the table before the pads reach the rim.
         yield from self._pick(self.bowl, np.array(self.rim_grasp), rot, lift_z=self.lift_z, transit_z=self.transit_z,
-                              back=-point, width=0.0)
+                              back=-point, open_level=0.0)
         yield from self._place(self.bowl, self._target, self.lift_z, self.drop)
 
 @dataclass
