@@ -13,6 +13,7 @@ init states (docs/libero_offline.md has the numbers).
 from __future__ import annotations
 
 import argparse
+from abc import ABC, abstractmethod
 import time
 from dataclasses import dataclass, field
 
@@ -143,7 +144,7 @@ def _pointing(direction: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class ScriptedExpert:
+class ScriptedExpert(ABC):
     """Base: ``_script()`` is a generator of 7-D actions (one per env step), built from ``_move``/``_hold`` phases.
 
     A phase drives the end effector to a target (re-evaluated every step: targets may follow objects) with a
@@ -171,9 +172,9 @@ class ScriptedExpert:
             self.phase = "done"
             return np.array([0, 0, 0, 0, 0, 0, self._grip], dtype=np.float32)
 
+    @abstractmethod
     def _script(self):
-        raise NotImplementedError
-        yield
+        """The expert's phases: a generator of actions (see _move, _pick, _place)."""
 
     @property
     def _sim(self):
@@ -306,8 +307,14 @@ class PickPlaceExpert(ScriptedExpert):
     lift_z: float = 1.10
     drop: float = 0.01
 
+    # where the object's origin is set down: a MuJoCo body or site of the scene ("body:plate_1", "site:..."), plus
+    # `target_offset` (m, world frame)
+    target: str = ""
+    target_offset: tuple = (0.0, 0.0, 0.0)
+
     def _target(self) -> np.ndarray:
-        raise NotImplementedError
+        kind, name = self.target.split(":", 1)
+        return {"body": self._body, "site": self._site}[kind](name) + np.array(self.target_offset)
 
     def _script(self):
         yield from self._pick(self.obj, np.array(self.grasp_offset), lift_z=self.lift_z)
@@ -323,9 +330,8 @@ class BowlOnPlateExpert(PickPlaceExpert):
     obj: str = "akita_black_bowl_1"
     grasp_offset: tuple = tuple(BOWL_RIM_GRASP)
     lift_z: float = 1.05
-
-    def _target(self) -> np.ndarray:
-        return self._body("plate_1") + [0.0, 0.0, 0.005]
+    target: str = "body:plate_1"
+    target_offset: tuple = (0.0, 0.0, 0.005)
 
 
 @dataclass
@@ -337,9 +343,8 @@ class BowlOnStoveExpert(PickPlaceExpert):
     obj: str = "akita_black_bowl_1"
     grasp_offset: tuple = tuple(BOWL_RIM_GRASP)
     lift_z: float = 1.06
-
-    def _target(self) -> np.ndarray:
-        return self._site("flat_stove_1_cook_region") + [0.0, 0.0, 0.028]  # the burner's top is 2.5 cm above it
+    target: str = "site:flat_stove_1_cook_region"
+    target_offset: tuple = (0.0, 0.0, 0.028)  # the burner's top is 2.5 cm above the region's site
 
 
 @dataclass
@@ -351,9 +356,8 @@ class BowlOnCabinetExpert(PickPlaceExpert):
     obj: str = "akita_black_bowl_1"
     grasp_offset: tuple = tuple(BOWL_RIM_GRASP)
     lift_z: float = 1.25
-
-    def _target(self) -> np.ndarray:
-        return self._site("wooden_cabinet_1_top_side") + [0.0, 0.02, 0.003]
+    target: str = "site:wooden_cabinet_1_top_side"
+    target_offset: tuple = (0.0, 0.02, 0.003)
 
 
 @dataclass
@@ -366,9 +370,8 @@ class CreamCheeseInBowlExpert(PickPlaceExpert):
     grasp_offset: tuple = (0.0, 0.0, -0.002)
     lift_z: float = 1.05
     drop: float = 0.03
-
-    def _target(self) -> np.ndarray:
-        return self._body("akita_black_bowl_1") + [0.0, 0.0, 0.02]
+    target: str = "body:akita_black_bowl_1"
+    target_offset: tuple = (0.0, 0.0, 0.02)
 
 
 @dataclass
@@ -380,9 +383,8 @@ class BottleOnCabinetExpert(PickPlaceExpert):
     obj: str = "wine_bottle_1"
     grasp_offset: tuple = tuple(BOTTLE_NECK_GRASP)
     lift_z: float = 1.30
-
-    def _target(self) -> np.ndarray:
-        return self._site("wooden_cabinet_1_top_side") + [0.0, 0.02, 0.003]
+    target: str = "site:wooden_cabinet_1_top_side"
+    target_offset: tuple = (0.0, 0.02, 0.003)
 
 
 @dataclass
