@@ -238,3 +238,100 @@ def test_bowl_on_stove_expert_succeeds():
         assert steps < 150
     finally:
         env.close()
+
+
+RECORD_TASK = "put_the_bowl_on_the_stove"  # LIBERO-Goal task 1: the quickest expert in LeRobot's env (~85 steps)
+
+
+def test_recorder_refuses_what_libero_goal_cannot_record(tmp_path, capsys):
+    """lerobot-psg-record --env=libero_goal: an unknown task lists the 10, and flags of the other envs are refused,
+    each before anything is written."""
+    from lerobot_psg.sim.libero_experts import EXPERTS
+    from lerobot_psg.sim.record import main
+
+    root = tmp_path / "x"
+    cases = [
+        (["--task=put_the_bowl_on_the_oven"], "unknown LIBERO-Goal task 'put_the_bowl_on_the_oven'"),
+        ([], "libero_goal needs --task"),
+        (["--task=all", "--randomize"], "--randomize"),
+        (["--task=all", "--cheap_shading=false"], "drop --cheap_shading"),
+        (["--task=all", "--render_size=256"], "drop --render_size"),
+        (["--task=all", "--hub_layout"], "not an ALOHA env"),
+        (["--task=all", "--env_state"], "drop --env_state"),
+        (["--task=7", "--num_episodes=51"], "past the 50 init states"),
+        (["--task=all", "--cameras=top"], "valid cameras: image, image2"),
+    ]
+    for flags, said in cases:
+        with pytest.raises(SystemExit) as e:
+            main(["--env=libero_goal", f"--root={root}", *flags])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and said in err, (flags, err)
+        if not flags:
+            assert all(name in err for name in EXPERTS), err  # the 10 tasks, by name
+    assert not root.exists() and not root.with_name("x.episodes").exists()
+
+
+def test_recorder_writes_a_libero_goal_demo(tmp_path, monkeypatch, capsys):
+    """One full demo of the bowl-on-stove task (a shorter --episode_length ends before the expert succeeds, and only
+    successes are written) through lerobot-psg-record's CLI in LeRobot's LiberoEnv, interrupted once the episode was
+    kept and resumed from it; the dataset loads with LeRobotDataset in LeRobot's libero layout, and its first frame
+    is what LeRobot's env gives a policy after the same reset."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_psg.sim import libero_goal
+    from lerobot_psg.sim import record as R
+
+    root = tmp_path / "libero"
+    flags = ["--env=libero_goal", f"--task={RECORD_TASK}", "--num_episodes=1", f"--image_size={IMAGE}",
+             f"--root={root}"]
+
+    def interrupt(*args, **kwargs):  # a Ctrl-C after the episode was generated and kept, before the dataset is done
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(R, "write_recording_meta", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        R.main(flags)
+    assert not root.exists() and (tmp_path / "libero.episodes" / "seed_0000.json").is_file()
+    monkeypatch.undo()
+    generated = []
+    real = R.generate_episode
+    monkeypatch.setattr(R, "generate_episode", lambda *a, **k: generated.append(a[1]) or real(*a, **k))
+    R.main([*flags, "--resume"])
+    assert generated == [] and "resuming: 1 episode(s)" in capsys.readouterr().out
+    assert not (tmp_path / "libero.episodes").exists()
+
+    ds = LeRobotDataset("local/libero_goal", root=root, video_backend="pyav")
+    assert ds.num_episodes == 1 and ds.fps == 20 and 50 < len(ds) < 150  # it ends at the step of success
+    info = json.loads((root / "meta" / "info.json").read_text())
+    layout = {k: (v["dtype"], tuple(v["shape"])) for k, v in info["features"].items()
+              if k.startswith(("observation", "action"))}
+    assert layout == {"observation.images.image": ("video", (IMAGE, IMAGE, 3)),
+                      "observation.images.image2": ("video", (IMAGE, IMAGE, 3)),
+                      "observation.state": ("float32", (8,)), "action": ("float32", (7,))}
+    first, last = ds[0], ds[len(ds) - 1]
+    assert first["task"] == last["task"] == "put the bowl on the stove"
+    assert tuple(first["observation.images.image2"].shape) == (3, IMAGE, IMAGE)
+    assert float(last["action"].abs().max()) <= 1.0
+    meta = json.loads((root / "meta" / "psg_recording.json").read_text())
+    assert meta["env"] == "libero_goal" and meta["seeds"] == [0] and meta["resumed_episodes"] == 1
+    assert meta["libero"]["task_ids"] == [1]
+    assert meta["libero"]["tasks"][RECORD_TASK] == {
+        "task_id": 1, "language": "put the bowl on the stove", "init_states": [0], "failed_init_states": [],
+        "expert_success": "1/1"}
+
+    # What the env gives a policy after demo seed 0's reset (init state 0, seeded), through lerobot-eval's steps:
+    # preprocess_observation, then the env's LiberoProcessorStep. The recorder's own env, reset again (a new one
+    # would cost another build; a seeded hard reset makes the same scene).
+    vec, cfg = libero_goal._env_for(1, ("image", "image2"), (IMAGE, IMAGE), 300)
+    vec.envs[0].init_state_id = 0
+    obs, _ = vec.reset(seed=0)
+    batch = cfg.get_env_processors()[0]({**preprocess_observation(obs), "task": ["put the bowl on the stove"]})
+    np.testing.assert_allclose(first["observation.state"].numpy(), batch["observation.state"][0].numpy(),
+                               atol=1e-6)
+    for cam in ("image", "image2"):
+        live, stored = batch[f"observation.images.{cam}"][0], first[f"observation.images.{cam}"]
+        err = float((stored - live).abs().mean())  # AV1 video: close, not equal
+        unturned = float((stored - torch.flip(live, dims=[1, 2])).abs().mean())  # the env's frame before the turn
+        assert err < 0.03 and err < unturned / 2, (cam, err, unturned)

@@ -265,3 +265,17 @@ def test_an_interrupted_recording_resumes_from_the_episodes_it_kept(tmp_path, mo
     for i in range(len(fresh)):
         for key in ("observation.images.top", "observation.state", "action", "episode_index", "frame_index"):
             assert torch.equal(resumed[i][key], fresh[i][key]), (i, key)
+
+
+def test_libero_goal_without_the_extra_names_the_fix(tmp_path, monkeypatch, capsys):
+    """Where the libero extra is missing (here: hf-libero, or, where it is installed, as if its asset wheels were not),
+    lerobot-psg-record --env=libero_goal says how to install it, before anything is written. --task is LIBERO's."""
+    from lerobot_psg.sim import libero_offline
+
+    monkeypatch.setattr(libero_offline, "ASSET_PACKAGE", "no_such_asset_package")
+    with pytest.raises(SystemExit) as e:
+        main(["--env=libero_goal", "--task=all", f"--root={tmp_path / 'lib'}"])
+    assert e.value.code == 2 and 'pip install -e ".[libero]"' in capsys.readouterr().err
+    assert not (tmp_path / "lib").exists()
+    with pytest.raises(ValueError, match="takes no --task"):
+        record_dataset("aloha_transfer_cube", 1, tmp_path / "tc", task="all")

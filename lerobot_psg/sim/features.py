@@ -50,11 +50,19 @@ FETCH_ARM_JOINTS = [
 ]
 FETCH_CAMERAS = ("front", "external_camera_0", "head_camera_rgb", "gripper_camera_rgb")
 
+# LeRobot's LIBERO layout (lerobot.envs.libero and its LiberoProcessorStep): observation.state is the end effector's
+# position and axis-angle orientation and the Panda gripper's two finger joints; the action robosuite's OSC_POSE delta
+# and the gripper command; the cameras agentview ("image") and wrist ("image2"), LeRobot's camera_name_mapping.
+LIBERO_STATE_NAMES = ["eef_x", "eef_y", "eef_z", "eef_axis_angle_x", "eef_axis_angle_y", "eef_axis_angle_z",
+                      "finger_joint1", "finger_joint2"]
+LIBERO_ACTION_NAMES = ["dx", "dy", "dz", "dax", "day", "daz", "gripper"]
+LIBERO_CAMERAS = ("image", "image2")
+
 
 @dataclass(frozen=True)
 class EnvSpec:
     name: str
-    family: str  # "aloha" | "ogbench" | "fetch"
+    family: str  # "aloha" | "ogbench" | "fetch" | "libero"
     fps: int
     robot_type: str
     task: str  # language task string written to the dataset
@@ -62,10 +70,11 @@ class EnvSpec:
     action_names: list[str]
     extra: dict[str, list[str]]  # extra proprio key (without "observation.") -> names
     cameras: tuple[str, ...]
-    episode_length: int  # default recorded length
+    episode_length: int  # default recorded length (LIBERO: the most steps; an episode ends at success)
     joint_indices: list[int] = field(default_factory=list)
     # Object pose(s) written as observation.environment_state (LeRobot's key for what is not the robot).
     env_state_names: list[str] = field(default_factory=list)
+    image_size: int = 96  # default recorded image side (--image_size)
 
 
 def _xyz(prefix):
@@ -156,6 +165,21 @@ ENV_SPECS: dict[str, EnvSpec] = {
         episode_length=50,
         joint_indices=list(range(7)),
     ),
+    # The 10 LIBERO-Goal tasks in LeRobot's own LiberoEnv (the libero extra); the task per episode is the task's
+    # instruction. Its state holds no joint angles, so no joint_indices.
+    "libero_goal": EnvSpec(
+        name="libero_goal",
+        family="libero",
+        fps=20,  # LeRobot's LiberoEnv config: robosuite's control frequency
+        robot_type="panda",
+        task="",  # each episode's own: its LIBERO-Goal task's instruction
+        state_names=LIBERO_STATE_NAMES,
+        action_names=LIBERO_ACTION_NAMES,
+        extra={},  # nothing beyond LeRobot's layout: a stock policy would read any other observation.* key
+        cameras=LIBERO_CAMERAS,
+        episode_length=300,  # LeRobot's libero_goal episode length (TASK_SUITE_MAX_STEPS)
+        image_size=128,  # LiberoEnv renders 360 by default; rendering costs about the same, encoding less
+    ),
 }
 # The single-task (goal-reaching) OGBench episodes share the layout of the play data.
 ENV_SPECS["ogbench_cube_task"] = EnvSpec(
@@ -164,8 +188,8 @@ ENV_SPECS["ogbench_cube_task"] = EnvSpec(
 
 ENV_NAMES = tuple(ENV_SPECS)
 
-# Which observation.state entries are arm joint angles (for Delta q).
-JOINT_INDICES: dict[str, list[int]] = {k: list(v.joint_indices) for k, v in ENV_SPECS.items()}
+# Which observation.state entries are arm joint angles (for Delta q), for the envs whose state has them.
+JOINT_INDICES: dict[str, list[int]] = {k: list(v.joint_indices) for k, v in ENV_SPECS.items() if v.joint_indices}
 
 # probe group -> (dataset key, indices or None = all[, m: read the angles as cos/sin of m times each]).
 # Single-frame targets.

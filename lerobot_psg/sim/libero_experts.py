@@ -617,20 +617,27 @@ class BottleOnRackExpert(ScriptedExpert):
         yield from self._move("retreat", self._eef() + [0.08, 0.0, 0.06], OPEN, tol=0.02, max_steps=30)
 
 
+def goal_suite():
+    """hf-libero's LIBERO-Goal benchmark, set up offline first; a task's id is its index in ``.tasks``."""
+    from lerobot_psg.sim.libero_offline import setup_libero_offline
+
+    setup_libero_offline()
+    from libero.libero import benchmark
+
+    return benchmark.get_benchmark_dict()["libero_goal"]()
+
+
 def make_goal_env(task: str, cameras: bool = False, image_size: int = 128):
     """LIBERO's own env of a LIBERO-Goal task (hf-libero's benchmark API), and the task's init states."""
     import os
 
-    from lerobot_psg.sim.libero_offline import setup_libero_offline
-
-    setup_libero_offline()
-    from libero.libero import benchmark, get_libero_path
+    suite = goal_suite()
+    from libero.libero import get_libero_path
     from libero.libero.envs import OffScreenRenderEnv
     from libero.libero.envs.env_wrapper import ControlEnv
 
     from lerobot.envs.libero import get_task_init_states  # torch .pruned_init files (weights_only=False)
 
-    suite = benchmark.get_benchmark_dict()["libero_goal"]()
     task_id = [t.name for t in suite.tasks].index(task)
     t = suite.get_task(task_id)
     bddl = os.path.join(get_libero_path("bddl_files"), t.problem_folder, t.bddl_file)
@@ -670,6 +677,22 @@ def run_episode(env, expert, init_state, max_steps: int = 300, settle_steps: int
     return False, max_steps
 
 
+def make_lerobot_goal_env(task_id: int, image_hw: tuple[int, int] = (128, 128), episode_length: int = 300,
+                          camera_name: str = "agentview_image,robot0_eye_in_hand_image"):
+    """LeRobot's own env of LIBERO-Goal task ``task_id`` as lerobot-eval builds it (make_env: a 1-env SyncVectorEnv
+    of ``lerobot.envs.libero.LiberoEnv``, both cameras by default), and its config, whose env processors turn the
+    env's observations into what a policy gets."""
+    from lerobot_psg.sim.libero_offline import setup_libero_offline
+
+    setup_libero_offline()  # before LeRobot's libero module imports LIBERO
+    from lerobot.envs.configs import LiberoEnv
+    from lerobot.envs.factory import make_env
+
+    cfg = LiberoEnv(task="libero_goal", task_ids=[task_id], observation_height=image_hw[0],
+                    observation_width=image_hw[1], episode_length=episode_length, camera_name=camera_name)
+    return make_env(cfg, n_envs=1, use_async_envs=False)["libero_goal"][task_id], cfg
+
+
 def run_lerobot_episode(vec, expert, max_steps: int = 300) -> tuple[bool, int]:
     """The same through LeRobot's own env (a 1-env vector env from make_env), cameras rendered at every step."""
     vec.reset()  # LeRobot's LiberoEnv moves to the next init state at each reset
@@ -695,20 +718,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     expert = EXPERTS[args.task]()
     if args.lerobot_env:
-        from lerobot_psg.sim.libero_offline import setup_libero_offline
-
-        setup_libero_offline()
-        from libero.libero import benchmark
-
-        from lerobot.envs.configs import LiberoEnv
-        from lerobot.envs.factory import make_env
-
-        suite = benchmark.get_benchmark_dict()["libero_goal"]()
+        suite = goal_suite()
         task_id = [t.name for t in suite.tasks].index(args.task)
         language = suite.get_task(task_id).language
-        cfg = LiberoEnv(task="libero_goal", task_ids=[task_id], observation_height=args.image_size,
-                        observation_width=args.image_size, episode_length=args.max_steps)
-        env = make_env(cfg, n_envs=1, use_async_envs=False)["libero_goal"][task_id]
+        env, _ = make_lerobot_goal_env(task_id, (args.image_size, args.image_size), args.max_steps)
     else:
         env, inits, language = make_goal_env(args.task)
     wins = 0

@@ -1,6 +1,7 @@
 """Record scripted / oracle demonstrations as a LeRobotDataset v3.
 
     lerobot-psg-record --env=aloha_transfer_cube --num_episodes=50 --root=data/aloha_tc --image_size=96 --cameras=top
+    lerobot-psg-record --env=libero_goal --task=all --num_episodes=50 --root=data/libero_goal   # the libero extra
 
 Only successful episodes are written (an episode is generated completely in memory first, so a failed or crashed
 episode never reaches the dataset). The success rate is printed and stored in ``meta/psg_recording.json``. The
@@ -22,6 +23,7 @@ from typing import Any, Sequence
 from lerobot_psg.recording_meta import write_recording_meta
 from lerobot_psg.sim.episode_cache import EpisodeCache
 from lerobot_psg.sim.features import ENV_NAMES, ENV_SPECS, dataset_features, hub_layout_features, render_size_for
+from lerobot_psg.sim.libero_offline import LiberoOfflineError
 from lerobot_psg.staging import refuse_existing, staged_dir
 
 MAX_DEMO_SEED = 999  # lerobot-eval seeds start at 1000
@@ -75,9 +77,11 @@ def generate_episode(
     episode_length: int | None = None,
     randomize: bool = False,
     render_hw: tuple[int, int] | None = None,
+    tasks: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """One episode in memory: ``{"frames": {key: (T, ...)}, "success": bool, ...}``. ``render_hw`` (ALOHA only):
-    the cameras are rendered at that size and area-averaged down to ``image_hw``."""
+    the cameras are rendered at that size and area-averaged down to ``image_hw``. ``tasks`` (LIBERO-Goal): the task
+    names the seeds go round."""
     spec = ENV_SPECS[env]
     length = episode_length or spec.episode_length
     if spec.family == "aloha":
@@ -97,6 +101,10 @@ def generate_episode(
         from lerobot_psg.sim import fetch
 
         return fetch.record_episode(seed, tuple(cameras), image_hw, cheap_shading, length)
+    if spec.family == "libero":
+        from lerobot_psg.sim import libero_goal
+
+        return libero_goal.record_episode(tuple(tasks), seed, tuple(cameras), image_hw, length)
     raise ValueError(env)
 
 
@@ -120,7 +128,7 @@ def record_dataset(
     env: str,
     num_episodes: int,
     root: Path,
-    image_size: int | tuple = 96,
+    image_size: int | tuple | str | None = None,
     cameras: Sequence[str] | str | None = None,
     seed_start: int = 0,
     num_workers: int = 1,
@@ -137,6 +145,7 @@ def record_dataset(
     render_size: int | tuple | str | None = None,
     resume: bool = False,
     hub_layout: bool = False,
+    task: str | None = None,
 ) -> Path:
     """Record ``num_episodes`` successful episodes of ``env`` into a LeRobotDataset at ``root``; returns ``root``.
 
@@ -152,12 +161,14 @@ def record_dataset(
     ``hub_layout`` (ALOHA): write the dataset as the Hub's lerobot/aloha_sim_* are (hub_layout_features: the cameras,
     state, action and next.done, the Hub's names) and no meta/psg_recording.json: a dataset that tells nothing but
     what LeRobot's metadata tells, as one recorded elsewhere (the recording's log is printed only).
+    ``task`` (libero_goal, required there): a LIBERO-Goal task name or id, a comma-separated list, or "all"; the
+    episodes go round-robin over them (libero_goal.seed_task). ``image_size`` None: the env's default.
     """
     if env not in ENV_SPECS:
         raise ValueError(f"unknown env {env!r}; valid envs: {', '.join(ENV_NAMES)}")
     spec = ENV_SPECS[env]
-    if cameras is None:  # the env's default camera: "top" for ALOHA, "front" for OGBench and Fetch
-        cameras = spec.cameras[:1]
+    if cameras is None:  # the env's default: "top" for ALOHA, "front" for OGBench and Fetch, both LIBERO cameras
+        cameras = spec.cameras if spec.family == "libero" else spec.cameras[:1]
     if isinstance(cameras, str):
         cameras = [c for c in cameras.split(",") if c]
     cameras = tuple(cameras)
@@ -167,14 +178,13 @@ def record_dataset(
     if num_episodes < 1:
         raise ValueError("num_episodes must be >= 1")
     # Every setting is checked before anything on disk is touched (an existing --root included).
-    image_hw = _image_hw(image_size)
+    image_hw = _image_hw(spec.image_size if image_size is None else image_size)
     render_hw = _render_hw(render_size, image_hw, env)
     if episode_length is not None and episode_length < 1:
         raise ValueError(f"episode_length must be >= 1 (or left unset for {env}'s {spec.episode_length}), got "
                          f"{episode_length}")
     length = episode_length or spec.episode_length
     max_attempts = max_attempts or 2 * num_episodes + 5
-    last_seed = min(seed_start + max_attempts - 1, MAX_DEMO_SEED)
     if seed_start < 0 or seed_start > MAX_DEMO_SEED:
         raise ValueError(f"demo seeds must lie in 0..{MAX_DEMO_SEED} (lerobot-eval uses 1000+)")
     if hub_layout and spec.family != "aloha":
@@ -185,19 +195,48 @@ def record_dataset(
     if env_state and not spec.env_state_names:
         raise ValueError(f"{env} has no object pose to record as observation.environment_state (only the ALOHA "
                          "tasks do); drop --env_state")
+    tasks, cheap_shading, max_seed = _libero_settings(env, task, num_episodes, seed_start, randomize, cheap_shading)
+    last_seed = min(seed_start + max_attempts - 1, max_seed)
     repo_id = repo_id or f"local/{env}"
     root = Path(root)
     refuse_existing(root, overwrite)
     # What an episode of a seed depends on: a resumed recording must have generated its kept episodes the same way.
     settings = {"env": env, "cameras": cameras, "image_hw": image_hw, "cheap_shading": cheap_shading,
                 "episode_length": length, "randomize": randomize, "render_hw": render_hw}
+    if tasks:
+        settings["tasks"] = tasks
     cache = EpisodeCache.open(root, settings, resume)
     with staged_dir(root, overwrite) as staging:
         _record_into(staging, root, env, spec, num_episodes, image_hw, cameras, seed_start, last_seed, num_workers,
                      cheap_shading, length, repo_id, randomize, progress, require_success, env_state, video,
-                     render_hw, cache, hub_layout)
+                     render_hw, cache, hub_layout, tasks)
     cache.discard()  # the dataset is complete
     return root
+
+
+def _libero_settings(env: str, task: str | None, num_episodes: int, seed_start: int, randomize: bool,
+                     cheap_shading: bool) -> tuple[tuple[str, ...], bool | None, int]:
+    """The LIBERO-Goal task names of ``--task`` (() for the other envs, which take no --task), the shading setting
+    to record (None for LIBERO: its frames are LeRobot's LiberoEnv's renders, as lerobot-eval's) and the last demo
+    seed. Raises LiberoOfflineError (naming the fix) without the libero extra."""
+    if ENV_SPECS[env].family != "libero":
+        if task is not None:
+            raise ValueError(f"--task picks the LIBERO-Goal task(s) of libero_goal; {env} takes no --task")
+        return (), cheap_shading, MAX_DEMO_SEED
+    if randomize:
+        raise ValueError("--randomize varies the ALOHA expert's waypoints; libero_goal's experts have none: drop it")
+    if not cheap_shading:
+        raise ValueError("--cheap_shading is for the fast envs; libero_goal renders LeRobot's LiberoEnv as "
+                         "lerobot-eval does (robosuite's shading): drop --cheap_shading")
+    from lerobot_psg.sim import libero_goal
+
+    tasks = libero_goal.resolve_tasks(task)
+    left = libero_goal.last_seed(tasks) - seed_start + 1  # one init state per seed
+    if num_episodes > left:
+        raise ValueError(f"{num_episodes} episodes over {len(tasks)} task(s) from --seed_start={seed_start} would go "
+                         f"past the {libero_goal.INIT_STATES_PER_TASK} init states of each task (room for "
+                         f"{max(left, 0)}); ask for fewer episodes, more tasks or a lower --seed_start")
+    return tasks, None, min(MAX_DEMO_SEED, libero_goal.last_seed(tasks))
 
 
 def _episodes(jobs: list[tuple], cache: EpisodeCache, num_workers: int):
@@ -229,7 +268,7 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
                  cameras: tuple[str, ...], seed_start: int, last_seed: int, num_workers: int, cheap_shading: bool,
                  length: int, repo_id: str, randomize: bool, progress: bool, require_success: bool,
                  env_state: bool, video: bool, render_hw: tuple[int, int] | None, cache: EpisodeCache,
-                 hub_layout: bool = False) -> None:
+                 hub_layout: bool = False, tasks: tuple[str, ...] = ()) -> None:
     """Record into `staging`, which becomes `root` once this returns (the metadata written last)."""
     import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -246,7 +285,7 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
         robot_type=spec.robot_type,
         use_videos=video,
     )
-    jobs = [(env, s, cameras, image_hw, cheap_shading, length, randomize, render_hw)
+    jobs = [(env, s, cameras, image_hw, cheap_shading, length, randomize, render_hw, tasks)
             for s in range(seed_start, last_seed + 1)]
     n_ok, n_succ, n_tried, seeds_ok, seeds_failed, errors = 0, 0, 0, [], [], {}
     kept = sum(job[1] in cache for job in jobs)
@@ -317,6 +356,10 @@ def _record_into(staging: Path, root: Path, env: str, spec, num_episodes: int, i
         "seconds": round(elapsed, 2),  # of the last run only, when it was resumed
         "resumed_episodes": kept,
     }
+    if tasks:  # which LIBERO-Goal tasks and init states the demos are, and the expert's success on each task
+        from lerobot_psg.sim import libero_goal
+
+        meta["libero"] = libero_goal.recording_meta(tasks, seeds_ok, seeds_failed)
     if hub_layout:  # nothing beyond LeRobot's own metadata: the recording's log goes to the terminal only
         print("[lerobot-psg-record] --hub_layout: no meta/psg_recording.json written (seeds "
               f"{seeds_ok[0]}..{seeds_ok[-1]}, {len(seeds_failed)} failed)")
@@ -341,8 +384,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--env", required=True, help=f"one of: {', '.join(ENV_NAMES)}")
     p.add_argument("--num_episodes", type=int, default=50)
     p.add_argument("--root", required=True, type=Path)
-    p.add_argument("--image_size", default="96", help="96 or HxW, e.g. 96x128")
-    p.add_argument("--cameras", default=None, help="comma-separated camera names (default: the env's first)")
+    p.add_argument("--task", default=None,
+                   help="libero_goal: the LIBERO-Goal task(s), a name or id 0-9, a comma-separated list, or all "
+                        "(the episodes go round-robin over them)")
+    p.add_argument("--image_size", default=None, help="96 or HxW, e.g. 96x128 (default: 96; 128 for libero_goal)")
+    p.add_argument("--cameras", default=None,
+                   help="comma-separated camera names (default: the env's first; both for libero_goal)")
     p.add_argument("--seed_start", type=int, default=0)
     p.add_argument("--num_workers", type=int, default=1)
     p.add_argument("--overwrite", nargs="?", const=True, default=False, type=_bool)
@@ -372,14 +419,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     a = p.parse_args(argv)
     if a.env not in ENV_SPECS:
         p.error(f"unknown env {a.env!r}; valid envs: {', '.join(ENV_NAMES)}")
-    cameras = a.cameras or ENV_SPECS[a.env].cameras[0]
     try:
         record_dataset(
             env=a.env,
             num_episodes=a.num_episodes,
             root=a.root,
-            image_size=_image_hw(a.image_size),
-            cameras=cameras,
+            image_size=a.image_size,
+            cameras=a.cameras,
             seed_start=a.seed_start,
             num_workers=a.num_workers,
             overwrite=a.overwrite,
@@ -393,8 +439,9 @@ def main(argv: Sequence[str] | None = None) -> None:
             render_size=a.render_size,
             resume=a.resume,
             hub_layout=a.hub_layout,
+            task=a.task,
         )
-    except (ValueError, FileExistsError) as e:
+    except (ValueError, FileExistsError, LiberoOfflineError) as e:
         print(f"lerobot-psg-record: error: {e}", file=sys.stderr)
         sys.exit(2)
 

@@ -33,10 +33,12 @@ def close_cached_renderers(cache: dict) -> None:
     cache.clear()
 
 
-# What the sims rendered with: dm_control physics (the ALOHA envs) and caches of envs that hold a mujoco.Renderer
-# (OGBench cube, Fetch). Weak, so that an env dropped early frees its contexts itself.
+# What the sims rendered with: dm_control physics (the ALOHA envs), caches of envs that hold a mujoco.Renderer
+# (OGBench cube, Fetch), and the close functions of sims that free their own contexts (LIBERO's robosuite envs).
+# Weak, so that an env dropped early frees its contexts itself.
 _DM_CONTROL_PHYSICS: weakref.WeakSet = weakref.WeakSet()
 _RENDERER_CACHES: list[dict] = []
+_CLOSERS: list = []
 
 
 def _free_all_at_exit() -> None:
@@ -47,9 +49,14 @@ def _free_all_at_exit() -> None:
             pass
     for cache in _RENDERER_CACHES:
         close_cached_renderers(cache)
+    for close in _CLOSERS:
+        try:
+            close()
+        except Exception:  # noqa: BLE001 - at exit, nothing is left to report to
+            pass
 
 
-def free_before_exit(*, physics=None, cache: dict | None = None) -> None:
+def free_before_exit(*, physics=None, cache: dict | None = None, close=None) -> None:
     """Free these GL contexts at interpreter exit, before any EGL display is terminated. Call it right after a
     context is made (a dm_control physics' first render, a new mujoco.Renderer).
 
@@ -57,10 +64,13 @@ def free_before_exit(*, physics=None, cache: dict | None = None) -> None:
     the EGL display that both libraries share in one process. A context freed after that fails with an EGLError
     traceback at exit (after the tests, after lerobot-eval, after a recording that used two sims). atexit runs the
     last-registered hook first, so this one hook is moved to the end of the queue at every call: it then runs before
-    every hook those libraries registered so far."""
+    every hook those libraries registered so far. robosuite (LIBERO) registers its own display's eglTerminate at its
+    first context; ``close``: a function that closes such a sim's cached envs."""
     if physics is not None:
         _DM_CONTROL_PHYSICS.add(physics)
     if cache is not None and not any(c is cache for c in _RENDERER_CACHES):
         _RENDERER_CACHES.append(cache)
+    if close is not None and close not in _CLOSERS:
+        _CLOSERS.append(close)
     atexit.unregister(_free_all_at_exit)
     atexit.register(_free_all_at_exit)
