@@ -88,3 +88,56 @@ def test_sim_goal_instances_run_closed_loop(env, monkeypatch):
     for ep in episodes:
         run = run_episode(policy, ep, max_steps=10)
         assert run["steps"] <= 10 and isinstance(run["success"], bool)
+
+
+def test_a_killed_plan_run_resumes_from_its_finished_cells(goal_dataset, tmp_path, monkeypatch):
+    """lerobot-psg-plan killed after its first cells: the same command runs only the cells left and reports what an
+    uninterrupted run reports; its cell cache is gone once the report is written."""
+    import lerobot_psg.evaluation.plan_cli as plan_cli
+
+    def config(out):
+        return plan_cli.PlanConfig(
+            encoders="pixels:8", dataset=DatasetArgs(repo_id="local/planar_arm_goals", root=str(goal_dataset)),
+            env="planar_arm", planners="gcidm", epochs="1,2", data_fractions="0.5,1.0", seeds="0,1", chunk=2,
+            num_eval_episodes=3, max_steps=6, goal_offset=8, output_dir=str(out))
+
+    whole = plan_cli.plan(config(tmp_path / "whole"))
+    assert not (tmp_path / "whole" / "cells").exists()
+
+    real = plan_cli.timed_success_rate
+    calls = []
+
+    def killed_after(n):
+        def timed(*args, **kwargs):
+            if len(calls) == n:
+                raise KeyboardInterrupt("killed")
+            calls.append(1)
+            return real(*args, **kwargs)
+        return timed
+
+    # 2 random-floor seeds, then 2 epochs per GC-IDM cell: dies inside the second GC-IDM cell
+    monkeypatch.setattr(plan_cli, "timed_success_rate", killed_after(5))
+    with pytest.raises(KeyboardInterrupt):
+        plan_cli.plan(config(tmp_path / "resumed"))
+    assert len(list((tmp_path / "resumed" / "cells").glob("gcidm*.json"))) == 1
+    calls.clear()
+    monkeypatch.setattr(plan_cli, "timed_success_rate", killed_after(10 ** 6))
+    resumed = plan_cli.plan(config(tmp_path / "resumed"))
+    assert len(calls) == 2 * 2 * 2 - 2  # the 3 GC-IDM cells left, 2 snapshots each; the floor's 2 were stored
+    for got, want in ((resumed["encoders"], whole["encoders"]),):
+        for frac, cell in want["pixels:8"].items():
+            for epoch, m in cell.items():
+                assert got["pixels:8"][frac][epoch]["success"] == m["success"]
+                np.testing.assert_allclose(got["pixels:8"][frac][epoch]["offline_mse"], m["offline_mse"], rtol=1e-6)
+    assert resumed["random_policy"]["success"] == whole["random_policy"]["success"]
+    assert not (tmp_path / "resumed" / "cells").exists()
+
+
+def test_plan_cells_of_another_configuration_are_not_reused(tmp_path):
+    from lerobot_psg.evaluation.cell_cache import CellCache
+
+    first = CellCache(tmp_path / "cells", {"epochs": "5"})
+    assert first.get_or_run("gcidm/psg/1.0/seed0", lambda: {"5": 0.5}) == {"5": 0.5}
+    assert CellCache(tmp_path / "cells", {"epochs": "5"}).get_or_run("gcidm/psg/1.0/seed0", lambda: 1 / 0) == {"5": 0.5}
+    other = CellCache(tmp_path / "cells", {"epochs": "5,25"})
+    assert other.resumed == [] and other.get_or_run("gcidm/psg/1.0/seed0", lambda: {"5": 0.25}) == {"5": 0.25}

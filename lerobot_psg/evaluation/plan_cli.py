@@ -17,6 +17,9 @@ demo (the demonstration's own actions), gcidm_state (GC-IDM on the simulator sta
 no encoder:
 
     lerobot-psg-plan --planners=expert,demo,random --dataset.repo_id=<repo> --dataset.root=<folder> --env=ogbench_cube
+
+A killed run resumes: every finished cell (a planner x seed, a CEM or random run x seed) is kept in
+``<output_dir>/cells/`` (evaluation/cell_cache.py), and the same command loads those and runs only the rest.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_psg.evaluation.action_chunks import normalize
+from lerobot_psg.evaluation.cell_cache import CellCache, checkpoint_identity
 from lerobot_psg.evaluation.cem import CEMPlanner, CEMSettings
 from lerobot_psg.evaluation.closed_loop import CEMPolicy, GCIDMPolicy, RandomPolicy, timed_success_rate
 from lerobot_psg.evaluation.common_cli import parse_floats, parse_ints, run_main, setup, split_list
@@ -191,7 +195,7 @@ def check_cem_encoders(encoders, action_dim: int) -> None:
 
 
 def cem_results(cfg: PlanConfig, encoders, episodes, actions: np.ndarray, mean: np.ndarray, std: np.ndarray,
-                seeds: list[int]) -> dict:
+                seeds: list[int], cache: CellCache | None = None) -> dict:
     """Per encoder: CEM's success and planning ms per env step for each seed (the sampling seed), mean and std.
     Encoders without a predictor get a `skipped` reason instead."""
     out: dict = {}
@@ -208,9 +212,12 @@ def cem_results(cfg: PlanConfig, encoders, episodes, actions: np.ndarray, mean: 
         action_std, low, high = (np.tile(v, f) for v in (actions.std(0), actions.min(0), actions.max(0)))
         cell: dict = {"success": [], "ms_per_step": [], "frameskip": f, "history": history}
         for s in seeds:
-            planner = CEMPlanner(wm, cfg.cem, action_std, low, high, seed=s, device=cfg.device)
-            policy = CEMPolicy(enc, planner, mean, std, history, cfg.device)
-            rate, ms, _ = timed_success_rate(policy, _counted(episodes, bar), cfg.max_steps)
+            def run(s=s):
+                planner = CEMPlanner(wm, cfg.cem, action_std, low, high, seed=s, device=cfg.device)
+                policy = CEMPolicy(enc, planner, mean, std, history, cfg.device)
+                return timed_success_rate(policy, _counted(episodes, bar), cfg.max_steps)[:2]
+
+            rate, ms = _cell(cache, f"cem/{enc.label}/seed{s}", run, ((bar, len(episodes)),))
             cell["success"].append(rate)
             cell["ms_per_step"].append(ms)
         cell["success_mean"], cell["success_std"] = _mean_std(cell["success"])
@@ -218,6 +225,19 @@ def cem_results(cfg: PlanConfig, encoders, episodes, actions: np.ndarray, mean: 
         out[enc.label] = cell
     bar.close()
     return out
+
+
+def _cell(cache: CellCache | None, name: str, run, bars: tuple = ()):
+    """`run()`, or the finished cell's stored result; then each (bar, steps) in `bars` moves on by the steps the run
+    would have counted."""
+    if cache is None:
+        return run()
+    computed = []
+    value = cache.get_or_run(name, lambda: computed.append(1) or run())
+    if not computed:
+        for bar, steps in bars:
+            bar.update(steps)
+    return value
 
 
 def _counted(episodes, bar):
@@ -262,37 +282,46 @@ def plan(cfg: PlanConfig) -> dict:
     latents = (embed_all(encoders, iterate_images(table, cfg.dataset.repo_id, batch_size=cfg.batch_size),
                          len(table), cfg.device) if latent else {})
     episodes = goal_episodes(cfg, env, table, test_ids) if env != "none" else []
+    out = Path(cfg.output_dir)
+    cache = CellCache(out / "cells", {
+        "config": {k: (vars(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in vars(cfg).items()
+                   if k != "output_dir"},
+        "checkpoints": {e.label: checkpoint_identity(e.spec) for e in encoders}})
 
     results: dict = {"random_policy": {}, "encoders": {}}
     with without_images(episodes):  # the floor and the oracles never look at the image
         if episodes:
             rates, times = [], []
             for s in seeds:
-                rp = RandomPolicy(mean, std, raw_actions.min(0), raw_actions.max(0), cfg.chunk, seed=s)
-                rate, ms, _ = timed_success_rate(rp, episodes, cfg.max_steps, cfg.execute)
+                def run(s=s):
+                    rp = RandomPolicy(mean, std, raw_actions.min(0), raw_actions.max(0), cfg.chunk, seed=s)
+                    return timed_success_rate(rp, episodes, cfg.max_steps, cfg.execute)[:2]
+
+                rate, ms = _cell(cache, f"random/seed{s}", run)
                 rates.append(rate)
                 times.append(ms)
             results["random_policy"] = {"success": rates, "mean": float(np.mean(rates)),
                                         "std": float(np.std(rates)), "ms_per_step": times}
         if "expert" in planners:
-            results["expert"] = oracle_results(lambda s: ExpertPolicy(seed=s), episodes, cfg.max_steps, seeds)
+            results["expert"] = oracle_results(lambda s: ExpertPolicy(seed=s), episodes, cfg.max_steps, seeds,
+                                               cache, "expert")
         if "demo" in planners:  # deterministic: one run
-            results["demo"] = oracle_results(lambda s: DemoPolicy(), episodes, cfg.max_steps, seeds[:1])
+            results["demo"] = oracle_results(lambda s: DemoPolicy(), episodes, cfg.max_steps, seeds[:1], cache,
+                                             "demo")
         if "gcidm_state" in planners:
             states = np.concatenate([table.column(k) for k in STATE_KEYS], axis=1)
             truth = SimpleNamespace(label="true_state")
             results["gcidm_state"] = gcidm_results(
                 cfg, [truth], {truth.label: states}, actions, table.episode, train_ids, test_ids, episodes, mean,
                 std, epochs, fractions, seeds,
-                make_policy=lambda enc, planner: StateGCIDMPolicy(planner, states, mean, std, cfg.chunk, cfg.device)
-            )[truth.label]
+                make_policy=lambda enc, planner: StateGCIDMPolicy(planner, states, mean, std, cfg.chunk, cfg.device),
+                cache=cache, name="gcidm_state")[truth.label]
     if "gcidm" in planners:
         results["encoders"] = gcidm_results(cfg, encoders, latents, actions, table.episode, train_ids, test_ids,
-                                            episodes, mean, std, epochs, fractions, seeds)
+                                            episodes, mean, std, epochs, fractions, seeds, cache=cache)
     if "cem" in planners:
-        results["cem"] = cem_results(cfg, encoders, episodes, actions, mean, std, seeds)
+        results["cem"] = cem_results(cfg, encoders, episodes, actions, mean, std, seeds, cache)
 
-    out = Path(cfg.output_dir)
     facts = protocol_facts(cfg, env, episodes)
     write_json(out / "plan.json", {
         "config": {**vars(cfg), "dataset": vars(cfg.dataset), "planner": vars(cfg.planner), "cem": vars(cfg.cem)},
@@ -308,6 +337,7 @@ def plan(cfg: PlanConfig) -> dict:
     if "gcidm" in planners:
         write_plots(results, epochs, fractions, out, metric="success" if episodes else "offline_mse")
         written += [out / "plan_vs_epochs.png", out / "plan_vs_data.png"]
+    cache.clear()  # the report holds every cell now
     print(md)
     print(f"wrote {', '.join(map(str, written))}")
     return results
@@ -323,12 +353,13 @@ def protocol_facts(cfg: PlanConfig, env: str, episodes) -> dict:
     return facts
 
 
-def oracle_results(make_policy, episodes, max_steps: int, seeds: list[int]) -> dict:
+def oracle_results(make_policy, episodes, max_steps: int, seeds: list[int], cache: CellCache | None = None,
+                   name: str = "oracle") -> dict:
     """Success and ms per env step of an oracle, per seed, with every run's outcome (which instances it missed)."""
     cell: dict = {"success": [], "ms_per_step": [], "runs": []}
     for s in seeds:
-        rate, ms, runs = timed_success_rate(make_policy(s), tqdm(episodes, desc="oracle goal episodes",
-                                                                 unit="episode"), max_steps)
+        rate, ms, runs = _cell(cache, f"{name}/seed{s}", lambda s=s: timed_success_rate(
+            make_policy(s), tqdm(episodes, desc="oracle goal episodes", unit="episode"), max_steps))
         cell["success"].append(rate)
         cell["ms_per_step"].append(ms)
         cell["runs"].append(runs)
@@ -337,7 +368,8 @@ def oracle_results(make_policy, episodes, max_steps: int, seeds: list[int]) -> d
 
 
 def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_ids, test_ids, episodes, mean, std,
-                  epochs, fractions, seeds, make_policy=None) -> dict:
+                  epochs, fractions, seeds, make_policy=None, cache: CellCache | None = None,
+                  name: str = "gcidm") -> dict:
     """Per encoder, data fraction and epoch count: success, planning ms per env step and offline MSE per seed.
     `make_policy(encoder, planner)`: the closed-loop policy (default: the planner on the encoder's latents)."""
     if make_policy is None:
@@ -355,19 +387,27 @@ def gcidm_results(cfg: PlanConfig, encoders, latents, actions, episode, train_id
         for frac in fractions:
             cell: dict = {str(e): {"success": [], "offline_mse": [], "ms_per_step": []} for e in epochs}
             for s in seeds:
-                used = subsample_episodes(train_ids, frac, seed=s)
-                snaps = train_gcidm(data, used, epochs, cfg.planner, seed=s, device=cfg.device, progress=bar)
-                for e, state in snaps.items():
-                    planner = make_planner(data, cfg.planner, state, cfg.device)
-                    cell[str(e)]["offline_mse"].append(
-                        offline_action_mse(planner, data, test_ids, cfg.split_seed, cfg.planner.max_goal_offset,
-                                           cfg.device))
-                    if episodes:
-                        policy = make_policy(enc, planner)
-                        rate, ms, _ = timed_success_rate(policy, _counted(episodes, goals), cfg.max_steps,
-                                                         cfg.execute)
-                        cell[str(e)]["success"].append(rate)
-                        cell[str(e)]["ms_per_step"].append(ms)
+                def run(s=s) -> dict:
+                    """One planner trained on this fraction with seed s: per snapshot, its offline MSE and, with an
+                    env, its closed-loop success and ms per env step."""
+                    used = subsample_episodes(train_ids, frac, seed=s)
+                    snaps = train_gcidm(data, used, epochs, cfg.planner, seed=s, device=cfg.device, progress=bar)
+                    measured = {}
+                    for e, state in snaps.items():
+                        planner = make_planner(data, cfg.planner, state, cfg.device)
+                        m = {"offline_mse": offline_action_mse(planner, data, test_ids, cfg.split_seed,
+                                                               cfg.planner.max_goal_offset, cfg.device)}
+                        if episodes:
+                            m["success"], m["ms_per_step"], _ = timed_success_rate(
+                                make_policy(enc, planner), _counted(episodes, goals), cfg.max_steps, cfg.execute)
+                        measured[str(e)] = m
+                    return measured
+
+                measured = _cell(cache, f"{name}/{enc.label}/{frac}/seed{s}", run,
+                                 ((bar, max(epochs)), (goals, len(epochs) * len(episodes))))
+                for e, m in measured.items():
+                    for key, value in m.items():
+                        cell[e][key].append(value)
             for e in cell.values():
                 e["success_mean"], e["success_std"] = _mean_std(e["success"]) if e["success"] else (None, None)
                 e["ms_per_step_mean"], e["ms_per_step_std"] = (_mean_std(e["ms_per_step"]) if e["ms_per_step"]
