@@ -188,7 +188,8 @@ def sample_breakdown(a, delta_timestamps: dict | None, backend: str, batch: int,
     # As lerobot.datasets.factory.make_dataset builds it for lerobot-train.
     ds = LeRobotDataset(a.repo_id, root=a.root, delta_timestamps=delta_timestamps, video_backend=backend,
                         return_uint8=True, tolerance_s=1e-4)
-    reader = ds._ensure_reader()
+    ds.hf_dataset  # LeRobot's public property: creates the dataset's reader and loads its rows
+    reader = ds.reader
     video_keys = set(ds.meta.video_keys)
     for idx in indices[:2]:
         ds[idx]  # opens the video files and warms the caches; not counted
