@@ -76,15 +76,18 @@ def test_the_driver_runs_its_first_stage_in_that_environment(tmp_path, device, t
     assert f"stage env: OMP_NUM_THREADS={threads} MUJOCO_GL=egl" in proc.stdout, proc.stdout[-2000:]
 
 
+FAKE_EXTRAS = "aloha,test"  # what fake_venv's stamp says it installed; the tests pass it as PSG_EXTRAS
+
+
 def fake_venv(tmp_path: Path) -> Path:
-    """A PSG_VENV for examples/setup_env.sh that is already installed (its stamp is newer than pyproject.toml) and
-    whose python only prints the OMP_NUM_THREADS it was started with."""
+    """A PSG_VENV for examples/setup_env.sh that is already installed with FAKE_EXTRAS (its stamp is newer than
+    pyproject.toml and names them) and whose python only prints the OMP_NUM_THREADS it was started with."""
     venv = tmp_path / "venv"
     (venv / "bin").mkdir(parents=True)
     python = venv / "bin" / "python"
     python.write_text('#!/bin/sh\necho "python started with OMP_NUM_THREADS=${OMP_NUM_THREADS-unset}"\n')
     python.chmod(python.stat().st_mode | stat.S_IXUSR)
-    (venv / ".psg_installed").touch()
+    (venv / ".psg_installed").write_text(FAKE_EXTRAS + "\n")
     return venv
 
 
@@ -97,8 +100,22 @@ def fake_venv(tmp_path: Path) -> Path:
 def test_the_scripts_leave_the_thread_count_to_the_driver_and_run_the_tests_on_one(tmp_path, script, user, expected):
     env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
     env["PSG_VENV"] = str(fake_venv(tmp_path))
+    env["PSG_EXTRAS"] = FAKE_EXTRAS
     if user is not None:
         env["OMP_NUM_THREADS"] = user
     proc = subprocess.run(["bash", script], env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == f"python started with OMP_NUM_THREADS={expected}", proc.stdout + proc.stderr
+
+
+def test_setup_tops_up_a_venv_installed_with_fewer_extras(tmp_path):
+    """A venv whose stamp names other extras (an older default without libero) is installed again with the asked
+    ones, and the stamp then names them: the next run installs nothing."""
+    env = {**os.environ, "PSG_VENV": str(fake_venv(tmp_path)), "PSG_EXTRAS": "aloha,libero,test"}
+    setup = ["bash", "-c", "source examples/setup_env.sh"]
+    proc = subprocess.run(setup, env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "[setup] installing lerobot_psg[aloha,libero,test]" in proc.stdout, proc.stdout
+    assert (Path(env["PSG_VENV"]) / ".psg_installed").read_text().strip() == "aloha,libero,test"
+    again = subprocess.run(setup, env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and "[setup] installing" not in again.stdout, again.stdout
