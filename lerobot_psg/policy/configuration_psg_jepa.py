@@ -175,7 +175,7 @@ class _DeprecatedFlatKey:
         if not kept:
             setattr(spec, self.spec_name, value)
         note = (f"{self.flat_name}={_as_flag(value)} ignored ({new}={_as_flag(current)} is given)" if kept
-                else f"{self.flat_name}={_as_flag(value)} as {new}={_as_flag(value)}")
+                else self.flat_name)
         if obj.__dict__.get("_initialized"):
             _warn_deprecated_flat_keys([note])
         else:  # in __init__: __post_init__ logs them together
@@ -189,8 +189,13 @@ def _as_flag(value) -> str:
 
 
 def _warn_deprecated_flat_keys(notes: list[str]) -> None:
-    logger.warning("deprecated psg_jepa settings (flags, or an older config.json): %s. Their spellings now are "
-                   "--policy.readout.*, --policy.head.* and --policy.task.*", "; ".join(notes))
+    """One short line, also for an older checkpoint's config.json that spells all eleven the old way: the names read
+    (their values went into the nested specs), and in full only the values ignored for a new spelling given too."""
+    read = [n for n in notes if n in DEPRECATED_FLAT_KEYS]
+    ignored = [n for n in notes if n not in DEPRECATED_FLAT_KEYS]
+    parts = [f"read {', '.join(read)} into --policy.readout.*/head.*/task.*"] if read else []
+    logger.warning("deprecated psg_jepa settings (flags, or an older config.json): %s; save the config again to "
+                   "write the new spellings", "; ".join(parts + ignored))
 
 
 def _env_state_of(use_env_state: bool = False, estimate_env_state: bool = False, head_reads_visual: bool = True) -> str:
