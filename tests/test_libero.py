@@ -316,6 +316,7 @@ def test_recorder_writes_a_libero_goal_demo(tmp_path, monkeypatch, capsys):
     assert float(last["action"].abs().max()) <= 1.0
     meta = json.loads((root / "meta" / "psg_recording.json").read_text())
     assert meta["env"] == "libero_goal" and meta["seeds"] == [0] and meta["resumed_episodes"] == 1
+    assert meta["joint_indices"] == list(range(8))  # the pretraining's grounding target: the whole proprio state
     assert meta["libero"]["task_ids"] == [1]
     assert meta["libero"]["tasks"][RECORD_TASK] == {
         "task_id": 1, "language": "put the bowl on the stove", "init_states": [0], "failed_init_states": [],

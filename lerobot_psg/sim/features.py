@@ -166,7 +166,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
         joint_indices=list(range(7)),
     ),
     # The 10 LIBERO-Goal tasks in LeRobot's own LiberoEnv (the libero extra); the task per episode is the task's
-    # instruction. Its state holds no joint angles, so no joint_indices.
+    # instruction.
     "libero_goal": EnvSpec(
         name="libero_goal",
         family="libero",
@@ -178,6 +178,12 @@ ENV_SPECS: dict[str, EnvSpec] = {
         extra={},  # nothing beyond LeRobot's layout: a stock policy would read any other observation.* key
         cameras=LIBERO_CAMERAS,
         episode_length=300,  # LeRobot's libero_goal episode length (TASK_SUITE_MAX_STEPS)
+        # The pretraining grounds the encoder in the robot's proprioceptive state, as the paper does: its Delta q is
+        # the change of that state. LeRobot's LIBERO state has no arm joint angles; it is the proprioception itself
+        # (end-effector position and axis-angle, the two finger joints), so all 8 entries are the target. The
+        # axis-angle is continuous along a demo (its angle stays inside (0, 2 pi): 1.7-3.2 rad, and the largest
+        # one-step change of an entry is 0.10 rad over the 1293 frames of the 10-task recording), so no entry wraps.
+        joint_indices=list(range(len(LIBERO_STATE_NAMES))),
         image_size=128,  # LiberoEnv renders 360 by default; rendering costs about the same, encoding less
     ),
 }
@@ -188,7 +194,8 @@ ENV_SPECS["ogbench_cube_task"] = EnvSpec(
 
 ENV_NAMES = tuple(ENV_SPECS)
 
-# Which observation.state entries are arm joint angles (for Delta q), for the envs whose state has them.
+# Which observation.state entries the pretraining's Delta q target reads: the arm joint angles where the state has
+# them, LIBERO's whole proprioceptive state (above).
 JOINT_INDICES: dict[str, list[int]] = {k: list(v.joint_indices) for k, v in ENV_SPECS.items() if v.joint_indices}
 
 # probe group -> (dataset key, indices or None = all[, m: read the angles as cos/sin of m times each]).
