@@ -141,16 +141,26 @@ def test_encode_refuses_an_existing_output_and_an_unknown_camera(encoder_ckpt, s
     assert res.returncode == 2 and "observation.images.top" in res.stderr
 
 
-def test_a_head_on_two_encoded_cameras_reads_both_and_runs_on_their_frames(encoder_ckpt, tmp_path):
+@pytest.mark.parametrize("cameras", [("top", "side"), ("image", "image2")], ids=["aloha_names", "libero_names"])
+def test_a_head_on_two_encoded_cameras_reads_both_and_runs_on_their_frames(encoder_ckpt, tmp_path, cameras):
     """The wrist-camera lever: the encoder (pretrained on one camera) encodes both, and the head trained on the
-    encoded dataset is an image policy of both cameras."""
+    encoded dataset is an image policy of both cameras. With LeRobot's LIBERO camera names too, which LeRobot's
+    statistics check would take for images in an encoded key (encoded_format.encoded_key)."""
     from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
+    from lerobot_psg.policy.encoded_format import camera_key, encoded_key
     from lerobot_psg.policy.modeling_psg_jepa import PSGJEPAPolicy
 
-    make_synthetic_dataset(tmp_path / "two", num_episodes=3, length=20, extra_cameras=("side",))
-    res = encode(encoder_ckpt, tmp_path / "two", tmp_path / "enc", "--cameras=top,side")
+    first, second = cameras
+    make_synthetic_dataset(tmp_path / "two", num_episodes=3, length=20, camera=first, extra_cameras=(second,))
+    res = encode(encoder_ckpt, tmp_path / "two", tmp_path / "enc", f"--cameras={first},{second}")
     assert res.returncode == 0, res.stderr[-3000:]
+    keys = [k for k in json.loads((tmp_path / "enc" / "meta" / "info.json").read_text())["features"]
+            if k.startswith("observation.encoded.")]
+    assert all("image" not in k for k in keys) and [camera_key(k) for k in keys] == \
+        [f"observation.images.{c}" for c in cameras] and [encoded_key(camera_key(k)) for k in keys] == keys
     run = subprocess.run([cli("lerobot-train"), "--policy.type=psg_jepa", f"--policy.encoder_path={encoder_ckpt}",
+                          # the encoder was pretrained on "top"; the LIBERO-named dataset has no camera of that name
+                          f"--policy.allow_encoder_camera_mismatch={str(first != 'top').lower()}",
                           "--policy.freeze_encoder=true", "--policy.preload_encoded=true",
                           "--policy.head.hidden_dim=32", "--policy.chunk_size=4", "--policy.n_action_steps=1",
                           "--policy.temporal_ensemble_coeff=0.01",
@@ -160,7 +170,7 @@ def test_a_head_on_two_encoded_cameras_reads_both_and_runs_on_their_frames(encod
                          timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     policy = PSGJEPAPolicy.from_pretrained(tmp_path / "run" / "checkpoints" / "last" / "pretrained_model")
-    assert policy.config.cameras == ["observation.images.top", "observation.images.side"]
-    frames = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.images.side": torch.rand(1, 3, 24, 32),
+    assert policy.config.cameras == [f"observation.images.{c}" for c in cameras]
+    frames = {**{f"observation.images.{c}": torch.rand(1, 3, 24, 32) for c in cameras},
               "observation.state": torch.zeros(1, 2)}
     assert policy.select_action(frames).shape == (1, 2)
