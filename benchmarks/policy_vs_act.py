@@ -52,10 +52,8 @@ recording says they were rendered in.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -64,28 +62,19 @@ import numpy as np
 from aloha_eval import lerobot_eval_aloha_fast
 from results_section import (REPO, busy_cores, generated_by, git_commit, machine, machines_line, shown,
                              write_section)
-from runner import RecordStore, Sitting, StageLog, new_invocation, unit_lock
+from runner import (BIN, Demos, RecordStore, Sitting, StageLog, encode_command, head_command, new_invocation,
+                    parameter_counts, pretrained_encoder, unit_lock, with_flags)
 
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
-from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
-from lerobot_psg.recipe import env_state_of, flag_value, override, reads_object_labels
+from lerobot_psg.recipe import env_state_of, flag_value, reads_object_labels
 from lerobot_psg.recording_meta import recorded_render_flags
 from lerobot_psg.sim.features import ENV_STATE_KEY as ENV_STATE
 from lerobot_psg.stage_runner import exits_when_stopped, run_logged
-from lerobot_psg.staging import write_atomic
 
-BIN = Path(sys.executable).parent
 REPO_ID = "local/aloha_transfer_cube"
 PRESET = REPO / "configs" / "policy" / "aloha_transfer_cube_cpu.json"
 METHODS = ("psg", "act", "lewm", "action_idm", "random")  # psg first: its pipeline time is ACT's budget
 SECTION = "policy_vs_act"  # its markers in docs/results.md
-
-
-def with_flags(flags: list[str], **values) -> list[str]:
-    """`flags` with each `name=value` replaced or added (a `__` in a name stands for its dot)."""
-    for name, value in values.items():
-        flags = override(flags, name.replace("__", "."), value)
-    return flags
 
 
 def last_complete_checkpoint(output_dir: Path) -> Path:
@@ -105,47 +94,6 @@ def last_complete_checkpoint(output_dir: Path) -> Path:
         raise SystemExit(f"no complete checkpoint under {output_dir}/checkpoints: raise --budget_min or lower "
                          "--act_save_freq")
     return done[-1] / "pretrained_model"
-
-
-def parameter_counts(checkpoint: Path) -> tuple[int, int]:
-    from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.policies.factory import get_policy_class
-
-    cfg = PreTrainedConfig.from_pretrained(checkpoint)
-    policy = get_policy_class(cfg.type).from_pretrained(checkpoint)
-    total = sum(p.numel() for p in policy.parameters())
-    trainable = total
-    if getattr(cfg, "freeze_encoder", False) and getattr(policy.model, "encoder", None) is not None:
-        trainable -= sum(p.numel() for p in policy.model.encoder.parameters())
-    return total, trainable
-
-
-# All that a never-trained encoder (the random-init floor) takes from the pretraining flags: its geometry.
-RANDOM_ENCODER_FLAGS = ("--policy.model_size", "--policy.frameskip", "--policy.num_frames")
-
-
-def save_random_encoder(a, seed: int, out: Path, pretrain_flags: list[str]) -> Path:
-    """A psg_world_model checkpoint that was never trained (the random-init floor), laid out like lerobot-train's."""
-    import torch
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot.policies.factory import make_policy
-
-    from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
-
-    torch.manual_seed(seed)
-    geometry = {k.removeprefix("--policy."): v for k, v in (f.split("=", 1) for f in pretrain_flags)
-                if k in RANDOM_ENCODER_FLAGS}
-    cfg = PSGWorldModelConfig(model_size=geometry.get("model_size", "cpu"),
-                              frameskip=int(geometry.get("frameskip", 5)),
-                              num_frames=int(geometry.get("num_frames", 4)), device="cpu")
-    policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata(REPO_ID, root=a.pretrain_root))
-    ckpt = out / "checkpoints" / "000000" / "pretrained_model"
-    policy.save_pretrained(ckpt)
-    (ckpt / "train_config.json").write_text(json.dumps({"dataset": {"repo_id": REPO_ID, "root": str(a.pretrain_root),
-                                                                    "episodes": list(range(a.episodes))}}))
-    return ckpt
-
-
 
 
 def dataset_features(root: Path) -> dict:
@@ -319,64 +267,11 @@ def encode_section(preset: dict, readout: str | None) -> dict:
                                            if readout == "cls_pixels" else {})}
 
 
-def pretrained_encoder(a, method: str, seed: int, preset: dict, data: list[str], common: list[str]
-                       ) -> tuple[Path, float]:
-    """The encoder a psg_jepa run reads, and the seconds its pretraining took. One pretraining per method, seed and
-    pretraining flags, kept under `<out>/encoders/` and shared by every setting that pretrains the same way (a
-    `done.json` beside it marks it complete; an interrupted one starts over)."""
-    flags = with_flags(without_privileged_state(preset["pretrain"], dataset_features(a.pretrain_root)),
-                       policy__variant=method)
-    if method == "random":
-        flags = [f for f in flags if f.startswith(RANDOM_ENCODER_FLAGS)]
-    digest = hashlib.sha256(json.dumps([flags, a.episodes, str(a.pretrain_root)]).encode()).hexdigest()[:8]
-    wm = a.out / "encoders" / f"{method}_s{seed}_{digest}"
-    waited = False
-    while True:  # two runs that share the encoder (two settings, two invocations) pretrain it once
-        with unit_lock(a.out / "locks", f"encoder_{wm.name}") as ours:
-            if ours:
-                return _pretrain_encoder(a, method, seed, wm, flags, data, common)
-        if not waited:
-            print(f"[policy_vs_act] the {method} encoder of seed {seed} is being pretrained by another invocation: "
-                  "waiting for it", flush=True)
-            waited = True
-        time.sleep(ENCODER_WAIT_S)
-
-
-ENCODER_WAIT_S = 30.0
-
-
-def _pretrain_encoder(a, method: str, seed: int, wm: Path, flags: list[str], data: list[str], common: list[str]
-                      ) -> tuple[Path, float]:
-    """pretrained_encoder's work, under the encoder's lock."""
-    done = wm / "done.json"
-    if done.is_file():
-        record = json.loads(done.read_text())
-        print(f"[policy_vs_act] the {method} encoder of seed {seed}: {record['encoder']} (pretrained before)", flush=True)
-        return Path(record["encoder"]), record["seconds"]
-    if wm.exists():
-        import shutil
-
-        shutil.rmtree(wm)
-    wm.mkdir(parents=True)
-    t0 = time.time()
-    if method == "random":
-        encoder = save_random_encoder(a, seed, wm, flags)
-    else:
-        data = [f"--dataset.root={a.pretrain_root}" if d.startswith("--dataset.root=") else d for d in data]
-        run_logged([BIN / "lerobot-train", "--policy.type=psg_world_model", *data, *flags, *common,
-                    f"--output_dir={wm / 'train'}"], wm / "pretrain.log")
-        encoder = wm / "train" / "checkpoints" / "last" / "pretrained_model"
-    seconds = time.time() - t0
-    write_atomic(done, json.dumps({"encoder": str(encoder), "seconds": round(seconds, 1), "flags": flags}))
-    return encoder, seconds
-
-
 def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict:
     """Pretrain (or reuse) the encoder, then train the head: on a frozen encoder's outputs encoded once when the
     preset has an "encode" section, else on the camera frames themselves (the encoder fine-tuned jointly unless the
     preset's train flags freeze it)."""
-    episodes = f"--dataset.episodes=[{','.join(map(str, range(a.episodes)))}]"
-    data = [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={a.root}", episodes]
+    demos = Demos(REPO_ID, a.root, a.episodes)
     common = ["--policy.device=cpu", "--wandb.enable=false", f"--seed={seed}"]
     times = {}
     base = a.out / run_name(method, seed, None, a.setting)
@@ -388,18 +283,17 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
         times["pretrain"] = done["seconds"]["pretrain"]
         print(f"[policy_vs_act] {run_dir.name}: the encoder of {base.name} ({encoder})", flush=True)
     else:
-        encoder, times["pretrain"] = pretrained_encoder(a, method, seed, preset, data, common)
+        flags = without_privileged_state(preset["pretrain"], dataset_features(a.pretrain_root))
+        encoder, times["pretrain"] = pretrained_encoder(a.out, method, seed, flags,
+                                                        Demos(REPO_ID, a.pretrain_root, a.episodes), common,
+                                                        "[policy_vs_act] ")
     head = run_dir / "policy"
     if "encode" in preset or a.readout is not None:
-        encoded = run_dir / "data_encoded"
-        encode_flags, readout_flags = readout_flags_of(encode_section(preset, a.readout))
-        times["encode"] = run_logged([BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags,
-                                      *data, f"--output_root={encoded}", "--overwrite"], run_dir / "encode.log")
-        train_data = [f"--dataset.repo_id={REPO_ID}_encoded", f"--dataset.root={encoded}", *readout_flags]
+        cmd, train_data = encode_command(encoder, encode_section(preset, a.readout), demos, run_dir / "data_encoded")
+        times["encode"] = run_logged(cmd, run_dir / "encode.log")
     else:  # the head reads the frames: the encoder runs in every training step
-        train_data = data
-    times["train"] = run_logged([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}",
-                                 *train_data, *preset["train"], *common, f"--output_dir={head}"],
+        train_data = demos.flags()
+    times["train"] = run_logged(head_command(encoder, train_data, preset["train"], common, head),
                                 run_dir / "train.log")
     readout = (encode_section(preset, a.readout)["visual_readout"] if "encode" in preset or a.readout
                else flag_value(preset["train"], "policy.readout.type")

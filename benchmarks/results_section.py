@@ -1,9 +1,11 @@
 """A generated section of docs/results.md between two HTML-comment markers (one home for how the benchmarks' --report
-writes it): the text outside the markers is never touched, a missing section is appended under its heading."""
+writes it): the text outside the markers is never touched, a missing section is appended under its heading. Also what
+the reports share besides: the commit, the machine and its busy cores, and a table cell's mean ± std over seeds."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import subprocess
@@ -100,3 +102,21 @@ def shown(path: Path) -> str:
         return str(path.relative_to(REPO))
     except ValueError:
         return str(path)
+
+
+def mean_std(values: list[float]) -> tuple[float, float, int]:
+    """(mean, standard deviation with n - 1, n) of the values that are numbers (None and NaN left out)."""
+    import numpy as np
+
+    v = [x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    if not v:
+        return float("nan"), float("nan"), 0
+    return float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, len(v)
+
+
+def fmt(ms: tuple[float, float, int], digits: int = 2, scale: float = 1.0) -> str:
+    """mean_std's result as a table cell: `m±s`, `m` for one value, `-` for none."""
+    m, s, n = ms
+    if n == 0:
+        return "-"
+    return f"{scale * m:.{digits}f}" + (f"±{scale * s:.{digits}f}" if n > 1 else "")

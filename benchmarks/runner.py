@@ -6,22 +6,32 @@ units (a study's stages, a comparison's runs), each named, and a driver that run
   unit per invocation: what it did with the unit, and how long a run of it took).
 - unit_lock: two invocations on one output folder never run a unit at once; the second skips it as busy.
 - Sitting: `--hours`, the length of this sitting, and whether a unit of an expected duration still fits in it.
+- The psg_jepa pipeline the policy benchmarks (policy_vs_act.py, libero_goal.py) share: `Demos`, the encoder each
+  run reads, pretrained once per method, seed and flags and shared through a lock (`pretrained_encoder`; random
+  init saves an untrained one), the commands that encode the demos with it and train the head on them, and a
+  checkpoint's parameter counts.
 
 The report writer they share is results_section.py.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
 import sys
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 from results_section import git_commit, machine
 
+from lerobot_psg.stage_runner import run_logged
 from lerobot_psg.staging import write_atomic
+
+BIN = Path(sys.executable).parent  # the environment's CLIs (lerobot-train, lerobot-psg-encode, ...)
 
 
 def read_json(path: Path):
@@ -176,3 +186,153 @@ class Sitting:
             log.write(name, "deferred", note=f"expected {'?' if need is None else f'{need:.0f}'} s, "
                                              f"{max(left, 0):.0f} s left")
         return False
+
+
+# --- the psg_jepa pipeline: the encoder a run reads, the head trained on it ----------------------------------------
+def with_flags(flags: list[str], **values) -> list[str]:
+    """`flags` with each `name=value` replaced or added (a `__` in a name stands for its dot)."""
+    from lerobot_psg.recipe import override  # imports the policy config (lerobot): not for every runner user
+
+    for name, value in values.items():
+        flags = override(flags, name.replace("__", "."), value)
+    return flags
+
+
+@dataclass(frozen=True)
+class Demos:
+    """The demos a stage reads: the first `episodes` episodes of the LeRobotDataset at `root`."""
+
+    repo_id: str
+    root: Path
+    episodes: int
+
+    def flags(self) -> list[str]:
+        return [f"--dataset.repo_id={self.repo_id}", f"--dataset.root={self.root}",
+                f"--dataset.episodes=[{','.join(map(str, range(self.episodes)))}]"]
+
+
+# All that a never-trained encoder (the random-init floor) takes from the pretraining flags: its geometry.
+RANDOM_ENCODER_FLAGS = ("--policy.model_size", "--policy.frameskip", "--policy.num_frames")
+ENCODER_WAIT_S = 30.0
+
+
+def encoder_flags(flags: list[str], method: str) -> list[str]:
+    """The pretraining flags of encoder `method` (its --policy.variant); random init keeps only the geometry."""
+    flags = with_flags(flags, policy__variant=method)
+    return [f for f in flags if f.startswith(RANDOM_ENCODER_FLAGS)] if method == "random" else flags
+
+
+def encoder_folder(out: Path, method: str, seed: int, flags: list[str], demos: Demos) -> Path:
+    """`<out>/encoders/<method>_s<seed>_<digest>`: one folder per method, seed, pretraining flags (`flags`, as
+    encoder_flags gives them) and demos, so every run and setting that pretrains the same way shares it."""
+    digest = hashlib.sha256(json.dumps([flags, demos.episodes, str(demos.root)]).encode()).hexdigest()[:8]
+    return out / "encoders" / f"{method}_s{seed}_{digest}"
+
+
+def encoder_checkpoint(folder: Path, method: str) -> Path:
+    """Where a finished pretraining in `folder` leaves the encoder (random init: the untrained one it saves)."""
+    if method == "random":
+        return folder / "checkpoints" / "000000" / "pretrained_model"
+    return folder / "train" / "checkpoints" / "last" / "pretrained_model"
+
+
+def pretrain_command(folder: Path, flags: list[str], demos: Demos, common: list[str]) -> list:
+    return [BIN / "lerobot-train", "--policy.type=psg_world_model", *demos.flags(), *flags, *common,
+            f"--output_dir={folder / 'train'}"]
+
+
+def pretrained_encoder(out: Path, method: str, seed: int, flags: list[str], demos: Demos, common: list[str],
+                       prefix: str = "") -> tuple[Path, float]:
+    """The encoder a psg_jepa run reads, and the seconds its pretraining took. One pretraining per method, seed,
+    pretraining flags (the preset's, before encoder_flags) and demos, kept under `<out>/encoders/` and shared by
+    every setting that pretrains the same way (a `done.json` beside it marks it complete; an interrupted one
+    starts over). Two invocations that need it at once pretrain it once: the second waits on its lock."""
+    flags = encoder_flags(flags, method)
+    wm = encoder_folder(out, method, seed, flags, demos)
+    waited = False
+    while True:
+        with unit_lock(out / "locks", f"encoder_{wm.name}") as ours:
+            if ours:
+                return _pretrain_encoder(method, seed, wm, flags, demos, common, prefix)
+        if not waited:
+            print(f"{prefix}the {method} encoder of seed {seed} is being pretrained by another invocation: "
+                  "waiting for it", flush=True)
+            waited = True
+        time.sleep(ENCODER_WAIT_S)
+
+
+def _pretrain_encoder(method: str, seed: int, wm: Path, flags: list[str], demos: Demos, common: list[str],
+                      prefix: str) -> tuple[Path, float]:
+    """pretrained_encoder's work, under the encoder's lock."""
+    done = wm / "done.json"
+    if done.is_file():
+        record = json.loads(done.read_text())
+        print(f"{prefix}the {method} encoder of seed {seed}: {record['encoder']} (pretrained before)", flush=True)
+        return Path(record["encoder"]), record["seconds"]
+    if wm.exists():
+        shutil.rmtree(wm)
+    wm.mkdir(parents=True)
+    t0 = time.time()
+    if method == "random":
+        encoder = save_random_encoder(seed, wm, flags, demos)
+    else:
+        run_logged(pretrain_command(wm, flags, demos, common), wm / "pretrain.log")
+        encoder = encoder_checkpoint(wm, method)
+    seconds = time.time() - t0
+    write_atomic(done, json.dumps({"encoder": str(encoder), "seconds": round(seconds, 1), "flags": flags}))
+    return encoder, seconds
+
+
+def save_random_encoder(seed: int, out: Path, pretrain_flags: list[str], demos: Demos) -> Path:
+    """A psg_world_model checkpoint that was never trained (the random-init floor), laid out like lerobot-train's:
+    the geometry of `pretrain_flags`, the features (and recording defaults: camera, joint indices) of the demos."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
+
+    torch.manual_seed(seed)
+    geometry = {k.removeprefix("--policy."): v for k, v in (f.split("=", 1) for f in pretrain_flags)
+                if k in RANDOM_ENCODER_FLAGS}
+    cfg = PSGWorldModelConfig(model_size=geometry.get("model_size", "cpu"),
+                              frameskip=int(geometry.get("frameskip", 5)),
+                              num_frames=int(geometry.get("num_frames", 4)), device="cpu")
+    policy = make_policy(cfg, ds_meta=LeRobotDatasetMetadata(demos.repo_id, root=demos.root))
+    ckpt = encoder_checkpoint(out, "random")
+    policy.save_pretrained(ckpt)
+    (ckpt / "train_config.json").write_text(json.dumps({"dataset": {
+        "repo_id": demos.repo_id, "root": str(demos.root), "episodes": list(range(demos.episodes))}}))
+    return ckpt
+
+
+def encode_command(encoder: Path, encode: dict, demos: Demos, encoded: Path) -> tuple[list, list[str]]:
+    """The lerobot-psg-encode command that writes every frame of the demos through the frozen encoder into
+    `encoded` (a preset's "encode" section: readout and cameras), and the dataset flags a head then trains on."""
+    from lerobot_psg.policy.encoded_dataset import readout_flags
+
+    encode_flags, head_flags = readout_flags(encode)
+    cmd = [BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags, *demos.flags(),
+           f"--output_root={encoded}", "--overwrite"]
+    return cmd, [f"--dataset.repo_id={demos.repo_id}_encoded", f"--dataset.root={encoded}", *head_flags]
+
+
+def head_command(encoder: Path, train_data: list[str], train_flags: list[str], common: list[str],
+                 output_dir: Path) -> list:
+    """lerobot-train of the psg_jepa head on `encoder`: `train_data` the demos' flags (or an encoded dataset's)."""
+    return [BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
+            *train_flags, *common, f"--output_dir={output_dir}"]
+
+
+def parameter_counts(checkpoint: Path) -> tuple[int, int]:
+    """A saved policy's parameters, and how many of them trained (a frozen psg_jepa encoder's did not)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class
+
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    policy = get_policy_class(cfg.type).from_pretrained(checkpoint)
+    total = sum(p.numel() for p in policy.parameters())
+    trainable = total
+    if getattr(cfg, "freeze_encoder", False) and getattr(policy.model, "encoder", None) is not None:
+        trainable -= sum(p.numel() for p in policy.model.encoder.parameters())
+    return total, trainable

@@ -54,7 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
-from results_section import REPO, RESULTS_MD, generated_by, machines_line, shown, write_section
+from results_section import (REPO, RESULTS_MD, fmt, generated_by, machines_line, mean_std, shown,
+                             write_section)
 from runner import (RecordStore, Sitting, StageLog, adopt_logs, new_invocation, read_invocations, read_json,
                     read_stage_log, unit_lock)
 from study_presets import PRESETS
@@ -521,20 +522,6 @@ def dry_run(a, stages: list[Stage]) -> None:
 
 
 # --- report ------------------------------------------------------------------------------------------------------
-def mean_std(values: list[float]) -> tuple[float, float, int]:
-    v = [x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
-    if not v:
-        return float("nan"), float("nan"), 0
-    return float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, len(v)
-
-
-def fmt(ms: tuple[float, float, int], digits: int = 2, scale: float = 1.0) -> str:
-    m, s, n = ms
-    if n == 0:
-        return "-"
-    return f"{scale * m:.{digits}f}" + (f"±{scale * s:.{digits}f}" if n > 1 else "")
-
-
 def compare(name: str, psg: tuple, lewm: tuple, higher_is_better: bool, verdicts: dict) -> None:
     """psg against lewm on one metric: a tie when the means lie within the pooled std of the two over seeds. With
     fewer than two seeds a side there is no spread to judge a difference by, so no verdict is drawn."""

@@ -21,6 +21,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 import policy_vs_act as pva  # noqa: E402
+import runner  # noqa: E402
 from runner import Sitting, StageLog, new_invocation, read_invocations, read_stage_log, unit_lock  # noqa: E402
 
 ENV_STATE = pva.ENV_STATE
@@ -374,7 +375,8 @@ def test_a_run_kept_only_in_the_records_is_finished_and_its_gone_encoder_is_pret
 
     # The cls run would reuse psg_s0's encoder, which is gone with the old machine: it pretrains its own.
     commands = []
-    monkeypatch.setattr(pva, "run_logged", lambda cmd, log, timeout=None: commands.append(cmd) or 5.0)
+    for module in (pva, runner):  # the head's commands, and the encoder's pretraining (benchmarks/runner.py)
+        monkeypatch.setattr(module, "run_logged", lambda cmd, log, timeout=None: commands.append(cmd) or 5.0)
     monkeypatch.setattr(pva, "dataset_features", lambda root: {})
     cls = SimpleNamespace(setting=None, out=out, records=records, readout="cls", episodes=3, root=tmp_path / "demos",
                           pretrain_root=tmp_path / "demos")
@@ -388,43 +390,6 @@ def test_a_run_kept_only_in_the_records_is_finished_and_its_gone_encoder_is_pret
     roots = [[c for c in map(str, cmd) if c.startswith("--dataset.root=")] for cmd in commands]
     assert roots == [[f"--dataset.root={tmp_path / 'demos'}"], [f"--dataset.root={tmp_path / 'demos_two_cameras'}"],
                      [f"--dataset.root={out / 'psg_x_s1' / 'data_encoded'}"]]
-
-
-def test_an_encoder_another_invocation_is_pretraining_is_waited_for_not_pretrained_again(tmp_path, monkeypatch):
-    """Two runs that share an encoder (two settings, or two invocations): the second waits on the encoder's lock and
-    takes the encoder the first wrote; it neither pretrains it again nor deletes the first's unfinished folder."""
-    import threading
-    from types import SimpleNamespace
-
-    commands = []
-    monkeypatch.setattr(pva, "run_logged", lambda cmd, log, timeout=None: commands.append(cmd) or 5.0)
-    monkeypatch.setattr(pva, "dataset_features", lambda root: {})
-    monkeypatch.setattr(pva, "ENCODER_WAIT_S", 0.05)
-    a = SimpleNamespace(out=tmp_path, episodes=3, pretrain_root=tmp_path / "demos")
-    preset = json.loads(pva.PRESET.read_text())
-    got = {}
-
-    def second():
-        got["encoder"] = pva.pretrained_encoder(a, "psg", 0, preset, [], [])
-
-    # Find the encoder's folder name the way the benchmark names it, by running it once in a scratch --out.
-    scratch = SimpleNamespace(out=tmp_path / "scratch", episodes=3, pretrain_root=tmp_path / "demos")
-    pva.pretrained_encoder(scratch, "psg", 0, preset, [], [])
-    (name,) = [d.name for d in (tmp_path / "scratch" / "encoders").iterdir()]
-    commands.clear()
-    # The first invocation holds the lock of the encoder it is pretraining; its folder is there, not done yet.
-    partial = tmp_path / "encoders" / name
-    partial.mkdir(parents=True)
-    (partial / "pretrain.log").write_text("step 100 of the first invocation")
-    with unit_lock(tmp_path / "locks", f"encoder_{name}") as ours:
-        assert ours
-        waiter = threading.Thread(target=second)
-        waiter.start()
-        time.sleep(0.5)
-        assert waiter.is_alive() and (partial / "pretrain.log").is_file()  # waiting; the first's work untouched
-        (partial / "done.json").write_text(json.dumps({"encoder": str(partial / "enc"), "seconds": 900.0}))
-    waiter.join(timeout=10)
-    assert got["encoder"] == (partial / "enc", 900.0) and commands == []  # taken, not pretrained again
 
 
 def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_path):

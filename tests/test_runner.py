@@ -134,3 +134,47 @@ def test_the_logs_have_a_line_per_invocation_and_per_unit_and_old_logs_are_adopt
     assert not (out / "stage_log.jsonl").exists() and (out / "stage_log.jsonl.adopted").is_file()
     assert [i["id"] for i in runner.read_invocations(records)] == [invocation["id"]]
     assert runner.read_stage_log(tmp_path / "none") == [] and runner.read_invocations(tmp_path / "none") == []
+
+
+def test_an_encoder_another_invocation_is_pretraining_is_waited_for_not_pretrained_again(tmp_path, monkeypatch):
+    """Two runs that share an encoder (two settings, or two invocations): the second waits on the encoder's lock and
+    takes the encoder the first wrote; it neither pretrains it again nor deletes the first's unfinished folder."""
+    import threading
+
+    commands = []
+    monkeypatch.setattr(runner, "run_logged", lambda cmd, log, timeout=None: commands.append(cmd) or 5.0)
+    monkeypatch.setattr(runner, "ENCODER_WAIT_S", 0.05)
+    demos = runner.Demos("local/x", tmp_path / "demos", 3)
+    flags = ["--policy.model_size=cpu", "--steps=10"]
+    got = {}
+
+    def second():
+        got["encoder"] = runner.pretrained_encoder(tmp_path, "psg", 0, flags, demos, [])
+
+    # Find the encoder's folder name the way the benchmark names it, by running it once in a scratch --out.
+    scratch = tmp_path / "scratch"
+    assert runner.pretrained_encoder(scratch, "psg", 0, flags, demos, [])[0] == \
+        runner.encoder_checkpoint(runner.encoder_folder(scratch, "psg", 0, runner.encoder_flags(flags, "psg"), demos),
+                                  "psg")
+    (name,) = [d.name for d in (scratch / "encoders").iterdir()]
+    assert [str(c) for c in commands[0][1:]] == [
+        "--policy.type=psg_world_model", "--dataset.repo_id=local/x", f"--dataset.root={tmp_path / 'demos'}",
+        "--dataset.episodes=[0,1,2]", "--policy.model_size=cpu", "--steps=10", "--policy.variant=psg",
+        f"--output_dir={scratch / 'encoders' / name / 'train'}"]
+    commands.clear()
+    # The first invocation holds the lock of the encoder it is pretraining; its folder is there, not done yet.
+    partial = tmp_path / "encoders" / name
+    partial.mkdir(parents=True)
+    (partial / "pretrain.log").write_text("step 100 of the first invocation")
+    with unit_lock(tmp_path / "locks", f"encoder_{name}") as ours:
+        assert ours
+        waiter = threading.Thread(target=second)
+        waiter.start()
+        time.sleep(0.5)
+        assert waiter.is_alive() and (partial / "pretrain.log").is_file()  # waiting; the first's work untouched
+        (partial / "done.json").write_text(json.dumps({"encoder": str(partial / "enc"), "seconds": 900.0}))
+    waiter.join(timeout=10)
+    assert got["encoder"] == (partial / "enc", 900.0) and commands == []  # taken, not pretrained again
+    # Random init keeps only the geometry of the flags: its folder does not depend on the steps.
+    assert runner.encoder_flags([*flags, "--policy.frameskip=5"], "random") == ["--policy.model_size=cpu",
+                                                                               "--policy.frameskip=5"]
