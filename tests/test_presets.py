@@ -84,9 +84,19 @@ def example_module():
     return module
 
 
-@pytest.mark.parametrize("preset", PRESETS, ids=lambda p: p.stem)
-def test_the_example_loads_every_preset(preset):
+# The example runs the ALOHA presets; the LIBERO-Goal ones are benchmarks/libero_goal.py's
+# (tests/test_libero_goal_benchmark.py).
+ALOHA_PRESETS = [p for p in PRESETS if json.loads(p.read_text())["env"].startswith("aloha_")]
+
+
+@pytest.mark.parametrize("preset", ALOHA_PRESETS, ids=lambda p: p.stem)
+def test_the_example_loads_every_aloha_preset(preset):
     assert example_module().load_preset(str(preset))["env"].startswith("aloha_")
+
+
+def test_every_preset_is_the_examples_or_the_libero_benchmarks():
+    others = [p.name for p in PRESETS if p not in ALOHA_PRESETS and json.loads(p.read_text())["env"] != "libero_goal"]
+    assert not others and len(ALOHA_PRESETS) < len(PRESETS)
 
 
 def test_a_fact_stated_twice_is_refused_before_anything_runs():

@@ -142,7 +142,8 @@ def write_encoded_dataset(encoder_path: str, visual_readout: str, repo_id: str, 
     return output_root
 
 
-def main(argv=None) -> None:
+def argument_parser() -> argparse.ArgumentParser:
+    """lerobot-psg-encode's flags (a driver that builds its command can check it against them)."""
     p = argparse.ArgumentParser(prog="lerobot-psg-encode", description=__doc__.split("\n\n")[0])
     p.add_argument("--encoder", required=True, help="psg_world_model checkpoint (folder or Hub repo id)")
     p.add_argument("--visual_readout", default="cls",
@@ -160,7 +161,11 @@ def main(argv=None) -> None:
     p.add_argument("--batch_size", type=int, default=128)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--device", default="cpu")
-    a = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> None:
+    a = argument_parser().parse_args(argv)
     episodes = json.loads(a.episodes) if a.episodes else None
     try:
         write_encoded_dataset(a.encoder, a.visual_readout, a.repo_id, a.root, a.output_root,

@@ -379,7 +379,8 @@ def _bool(s: str) -> bool:
     raise argparse.ArgumentTypeError(f"not a boolean: {s}")
 
 
-def main(argv: Sequence[str] | None = None) -> None:
+def argument_parser() -> argparse.ArgumentParser:
+    """lerobot-psg-record's flags (a driver that builds its command can check it against them)."""
     p = argparse.ArgumentParser(prog="lerobot-psg-record", description=__doc__.split("\n\n")[0])
     p.add_argument("--env", required=True, help=f"one of: {', '.join(ENV_NAMES)}")
     p.add_argument("--num_episodes", type=int, default=50)
@@ -416,6 +417,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--resume", nargs="?", const=True, default=False, type=_bool,
                    help="continue an interrupted recording of the same command from the episodes it kept in "
                         "<root>.episodes/ (without it, an unfinished recording there is refused)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    p = argument_parser()
     a = p.parse_args(argv)
     if a.env not in ENV_SPECS:
         p.error(f"unknown env {a.env!r}; valid envs: {', '.join(ENV_NAMES)}")
