@@ -28,7 +28,7 @@ from pathlib import Path
 
 from results_section import git_commit, machine
 
-from lerobot_psg.stage_runner import run_logged
+from lerobot_psg.stage_runner import checkpoint_step, run_logged
 from lerobot_psg.staging import write_atomic
 
 BIN = Path(sys.executable).parent  # the environment's CLIs (lerobot-train, lerobot-psg-encode, ...)
@@ -246,7 +246,7 @@ def pretrained_encoder(out: Path, method: str, seed: int, flags: list[str], demo
     """The encoder a psg_jepa run reads, and the seconds its pretraining took. One pretraining per method, seed,
     pretraining flags (the preset's, before encoder_flags) and demos, kept under `<out>/encoders/` and shared by
     every setting that pretrains the same way (a `done.json` beside it marks it complete; an interrupted one
-    starts over). Two invocations that need it at once pretrain it once: the second waits on its lock."""
+    resumes from its last checkpoint, or starts over without one). Two invocations that need it at once pretrain it once: the second waits on its lock."""
     flags = encoder_flags(flags, method)
     wm = encoder_folder(out, method, seed, flags, demos)
     waited = False
@@ -269,17 +269,30 @@ def _pretrain_encoder(method: str, seed: int, wm: Path, flags: list[str], demos:
         record = json.loads(done.read_text())
         print(f"{prefix}the {method} encoder of seed {seed}: {record['encoder']} (pretrained before)", flush=True)
         return Path(record["encoder"]), record["seconds"]
-    if wm.exists():
+    # The folder is named by the method, seed, flags and demos (encoder_folder), so a checkpoint in it is one of
+    # this very pretraining, stopped (a session's end): LeRobot's --resume goes on from it. Anything else goes.
+    step = checkpoint_step(wm / "train") if method != "random" else None
+    if step is None and wm.exists():
         shutil.rmtree(wm)
-    wm.mkdir(parents=True)
+    wm.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     if method == "random":
         encoder = save_random_encoder(seed, wm, flags, demos)
-    else:
+    elif step is None:
         run_logged(pretrain_command(wm, flags, demos, common), wm / "pretrain.log")
         encoder = encoder_checkpoint(wm, method)
+    else:
+        print(f"{prefix}the {method} encoder of seed {seed}: resuming its pretraining from step {step}", flush=True)
+        config = wm / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        run_logged([BIN / "lerobot-train", f"--config_path={config}", "--resume=true"],
+                   wm / f"pretrain.resumed_from_{step}.log")
+        encoder = encoder_checkpoint(wm, method)
     seconds = time.time() - t0
-    write_atomic(done, json.dumps({"encoder": str(encoder), "seconds": round(seconds, 1), "flags": flags}))
+    # A resumed pretraining's seconds are this invocation's only: resumed_from says so.
+    record = {"encoder": str(encoder), "seconds": round(seconds, 1), "flags": flags}
+    if step is not None:
+        record["resumed_from"] = step
+    write_atomic(done, json.dumps(record))
     return encoder, seconds
 
 

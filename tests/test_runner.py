@@ -178,3 +178,31 @@ def test_an_encoder_another_invocation_is_pretraining_is_waited_for_not_pretrain
     # Random init keeps only the geometry of the flags: its folder does not depend on the steps.
     assert runner.encoder_flags([*flags, "--policy.frameskip=5"], "random") == ["--policy.model_size=cpu",
                                                                                "--policy.frameskip=5"]
+
+
+def test_an_encoder_pretraining_stopped_after_a_checkpoint_resumes_from_it(tmp_path, monkeypatch):
+    """A session's end kills a pretraining after its checkpoint of step 500: the next invocation resumes it with
+    LeRobot's --resume from that checkpoint instead of deleting the folder; one killed before any checkpoint starts
+    over."""
+    commands = []
+    monkeypatch.setattr(runner, "run_logged", lambda cmd, log, timeout=None: commands.append(cmd) or 5.0)
+    demos = runner.Demos("local/x", tmp_path / "demos", 3)
+    flags = ["--policy.model_size=cpu", "--steps=1500", "--save_freq=500"]
+    wm = runner.encoder_folder(tmp_path, "psg", 0, runner.encoder_flags(flags, "psg"), demos)
+    ckpt = wm / "train" / "checkpoints" / "000500" / "pretrained_model"
+    ckpt.mkdir(parents=True)
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+    (ckpt / "train_config.json").write_text("{}")
+    (wm / "train" / "checkpoints" / "last").symlink_to("000500")
+    encoder, _ = runner.pretrained_encoder(tmp_path, "psg", 0, flags, demos, [])
+    last = wm / "train" / "checkpoints" / "last" / "pretrained_model"
+    assert [str(c) for c in commands[0][1:]] == [f"--config_path={last / 'train_config.json'}", "--resume=true"]
+    assert (ckpt / "model.safetensors").is_file() and encoder == runner.encoder_checkpoint(wm, "psg")
+    assert json.loads((wm / "done.json").read_text())["resumed_from"] == 500
+
+    commands.clear()
+    other = runner.encoder_folder(tmp_path, "lewm", 0, runner.encoder_flags(flags, "lewm"), demos)
+    (other / "train" / "checkpoints").mkdir(parents=True)  # started, never checkpointed
+    runner.pretrained_encoder(tmp_path, "lewm", 0, flags, demos, [])
+    assert "--policy.type=psg_world_model" in [str(c) for c in commands[0]]
+    assert not (other / "train" / "checkpoints").exists()
