@@ -46,7 +46,7 @@ from results_section import (REPO, RESULTS_MD, busy_cores, fmt, generated_by, gi
                              mean_std, shown, write_section)
 from runner import (BIN, Demos, RecordStore, Sitting, StageLog, encode_command, encoder_checkpoint, encoder_flags,
                     encoder_folder, head_command, new_invocation, parameter_counts, pretrain_command,
-                    pretrained_encoder, read_json, read_stage_log, unit_lock)
+                    pretrained_encoder, read_json, read_stage_log, claimed_unit, unit_lock)
 
 from lerobot_psg.recipe import check_preset, flag_value
 from lerobot_psg.recording_meta import read_recording_meta
@@ -408,10 +408,8 @@ def run_in_turn(a, preset: dict, method: str, seed: int, tasks: dict[int, dict],
     if records(a).read(name):
         log.write(name, "skipped")
         return
-    with unit_lock(a.out / "locks", name) as ours:
+    with claimed_unit(a.out / "locks", name, log, PREFIX) as ours:
         if not ours:
-            print(f"{PREFIX}{name}: another invocation is running it, skipped", flush=True)
-            log.write(name, "busy", note="run by another invocation")
             return
         record = run_one(a, preset, method, seed, tasks, sitting, log)
     if record:

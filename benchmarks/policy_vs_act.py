@@ -63,7 +63,7 @@ from aloha_eval import lerobot_eval_aloha_fast
 from results_section import (REPO, busy_cores, generated_by, git_commit, machine, machines_line, shown,
                              write_section)
 from runner import (BIN, Demos, RecordStore, Sitting, StageLog, encode_command, head_command, new_invocation,
-                    parameter_counts, pretrained_encoder, unit_lock, with_flags)
+                    parameter_counts, pretrained_encoder, claimed_unit, with_flags)
 
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
 from lerobot_psg.recipe import env_state_of, flag_value, reads_object_labels
@@ -361,10 +361,8 @@ def run_in_turn(a, method: str, seed: int, preset: dict, sitting: Sitting, log: 
         return
     if not fits_in_sitting(a, method, seed, sitting, log):
         return
-    with unit_lock(a.out / "locks", name) as ours:
+    with claimed_unit(a.out / "locks", name, log, "[policy_vs_act] ") as ours:
         if not ours:
-            print(f"[policy_vs_act] {name}: another invocation is running it, skipped", flush=True)
-            log.write(name, "busy", note="run by another invocation")
             return
         if finished_result(a, name):  # finished by another invocation meanwhile
             log.write(name, "skipped")

@@ -151,6 +151,16 @@ def unit_lock(folder: Path, name: str):
         yield True
 
 
+@contextmanager
+def claimed_unit(folder: Path, name: str, log, prefix: str):
+    """unit_lock, plus what every driver does when another invocation holds the unit: say so and log it busy."""
+    with unit_lock(folder, name) as ours:
+        if not ours:
+            print(f"{prefix}{name}: another invocation is running it, skipped", flush=True)
+            log.write(name, "busy", note="run by another invocation")
+        yield ours
+
+
 class Sitting:
     """`--hours`: the length of this sitting, from its start (None: no limit). A unit that starts over when it is
     stopped should start only if its expected time still fits (`fits`); past the deadline (`used`) nothing
