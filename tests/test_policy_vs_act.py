@@ -412,7 +412,10 @@ def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_pat
     def sigterm_once_started():
         while not pid_file.is_file() or not pid_file.read_text():
             time.sleep(0.05)
-        os.kill(os.getpid(), signal.SIGTERM)
+        # To the main thread, as `kill` reaches a single-threaded driver: a process-directed signal may land on
+        # another of pytest's threads, whose handler run does not interrupt the main thread's waitpid, so the
+        # benchmark saw it only when the child ended on its own (CI lost that race once).
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)
 
     before = signal.getsignal(signal.SIGTERM)
     ignored = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as in a driver started by `nohup ... &`
