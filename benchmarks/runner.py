@@ -152,12 +152,14 @@ def unit_lock(folder: Path, name: str):
 
 
 @contextmanager
-def claimed_unit(folder: Path, name: str, log, prefix: str):
-    """unit_lock, plus what every driver does when another invocation holds the unit: say so and log it busy."""
+def claimed_unit(folder: Path, name: str, log, prefix: str, unit=None):
+    """unit_lock, plus what every driver does when another invocation holds the unit: say so and log it busy.
+    `unit`: what the message and the log name (StageLog.write's unit: a stage), if not the lock's `name`."""
+    unit = name if unit is None else unit
     with unit_lock(folder, name) as ours:
         if not ours:
-            print(f"{prefix}{name}: another invocation is running it, skipped", flush=True)
-            log.write(name, "busy", note="run by another invocation")
+            print(f"{prefix}{getattr(unit, 'id', unit)}: another invocation is running it, skipped", flush=True)
+            log.write(unit, "busy", note="run by another invocation")
         yield ours
 
 

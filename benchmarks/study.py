@@ -55,8 +55,8 @@ import numpy as np
 
 from results_section import (REPO, RESULTS_MD, fmt, generated_by, machines_line, mean_std, shown,
                              write_section)
-from runner import (RecordStore, Sitting, StageLog, adopt_logs, new_invocation, read_invocations, read_json,
-                    read_stage_log, unit_lock)
+from runner import (RecordStore, Sitting, StageLog, adopt_logs, claimed_unit, new_invocation, read_invocations,
+                    read_json, read_stage_log)
 from study_presets import PRESETS
 
 from lerobot_psg.stage_runner import checkpoint_step, exits_when_stopped, run, stage_env, train_stage
@@ -351,9 +351,9 @@ def needed(stage: Stage, every_stage: list[Stage]) -> bool:
     return stage.kind in EVAL_JSON or any(not r.done() and needed(r, every_stage) for r in readers)
 
 
-def stage_lock(logs: Path, stage: Stage):
-    """Yields whether this invocation holds the stage (runner.unit_lock; its lock file beside the stage's log)."""
-    return unit_lock(logs, stage.log_name.removesuffix(".log"))
+def stage_lock(logs: Path, stage: Stage, log: StageLog):
+    """Yields whether this invocation holds the stage (runner.claimed_unit; its lock file beside the stage's log)."""
+    return claimed_unit(logs, stage.log_name.removesuffix(".log"), log, "[study] ", unit=stage)
 
 
 def run_stage(stage: Stage, logs: Path, timings: dict, log: StageLog) -> None:
@@ -473,10 +473,8 @@ def run_study(a, stages: list[Stage], every_stage: list[Stage]) -> None:
                 need = expected_seconds(stage, PRESETS[a.preset], history)
                 if not sitting.fits(stage.id, need, "an evaluation starts over when stopped", log):
                     continue
-            with stage_lock(logs, stage) as ours:
+            with stage_lock(logs, stage, log) as ours:
                 if not ours:
-                    print(f"[study] {stage.id}: another invocation is running it, skipped", flush=True)
-                    log.write(stage, "busy", note="run by another invocation")
                     continue
                 if stage.done():  # finished by another invocation meanwhile
                     log.write(stage, "skipped")

@@ -307,7 +307,9 @@ def test_a_stage_another_invocation_is_running_is_skipped_not_run_twice(tmp_path
         driver("--preset", "smoke", "--out", out, "--stages", "data", "--datasets", "ogbench_cube")
         assert [(e["stage"], e["status"]) for e in statuses(out / 'records')] == [("data/ogbench_cube", "busy")]
         assert not stage.output.exists() and not (out / "logs" / stage.log_name).exists()
-    with study.stage_lock(out / "logs", stage) as ours:  # released: the next invocation may take it
+    from runner import unit_lock
+
+    with unit_lock(out / "logs", "data.ogbench_cube") as ours:  # released: the next invocation may take it
         assert ours
 
 
