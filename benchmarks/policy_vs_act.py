@@ -491,11 +491,20 @@ def pooled_verdict(psg: list[dict], other: list[dict]) -> str:
             f"**{verdict}**")
 
 
+def setting_label(run: dict) -> str:
+    """A run's setting as the label-free table names it: its preset's name, with the readout when `--readout` gave
+    another one than the preset's (its folder then names the readout too: run_name)."""
+    if run["run"] == run_name(run["method"], run["seed"], None, run["setting"]):
+        return run["setting"]
+    return f"{run['setting']}, {run['readout']}"
+
+
 def report_settings(a, rows: list[dict], commit: str) -> None:
     """The label-free settings (presets other than the main job's): success per encoder and setting, mean ± std
     over the seeds, and psg pooled against each baseline; a plot of the same."""
     import matplotlib.pyplot as plt
 
+    rows = [{**r, "setting": setting_label(r)} for r in rows]
     settings = sorted({r["setting"] for r in rows}, key=lambda s: (s != "paper", s))
     methods = [m for m in ("psg", *BASELINES) if any(r["method"] == m for r in rows)]
     lines = ["| setting | encoder | object labels | seeds | success (mean ± std over seeds, n - 1) | mean max reward "
@@ -539,7 +548,10 @@ def report_settings(a, rows: list[dict], commit: str) -> None:
         f"setting is a preset, run with `python benchmarks/policy_vs_act.py --preset <preset> --methods "
         f"psg,lewm,action_idm,random --seeds 0,1,2`: "
         + "; ".join(f"`{s}`: `{p}`" for s, p in presets.items() if p) + ". "
-        "No run reads observation.environment_state (the cube pose): the encoders are pretrained grounded in the "
+        + ("A setting named with a readout after its comma is its preset run with `--readout <readout>` (the head's "
+           "visual input; `cls_pixels`: the latent and a thumbnail of the frame). "
+           if any(", " in s for s in presets) else "")
+        + "No run reads observation.environment_state (the cube pose): the encoders are pretrained grounded in the "
         "robot state only and the head reads camera frames (and, where the setting says, the robot state). DINOv2 "
         "is not in the table: its weights cannot be downloaded on these machines.", "",
         machines_line([r["machine"] for r in rows]) + f" Runs started: {', '.join(when)}."

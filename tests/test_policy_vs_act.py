@@ -236,6 +236,33 @@ def test_report_says_act_trains_on_the_copy(tmp_path, monkeypatch):
     assert "no ACT run yet, so no training budget for ACT" in written["body"] and "a None" not in written["body"]
 
 
+def test_a_label_free_setting_run_with_another_readout_is_a_row_of_its_own(tmp_path, monkeypatch):
+    """`--preset <a label-free setting> --readout cls_pixels` records the preset's setting name: its runs must not
+    be pooled into that setting's row (nor its psg vs lewm verdict)."""
+    written = {}
+    monkeypatch.setattr(pva, "REPO", tmp_path)
+    monkeypatch.setattr(pva, "write_section", lambda name, heading, body: written.update({name: body}))
+    (tmp_path / "docs").mkdir()
+    common = dict(train_seconds=60, eval_seconds=30, episodes=3, eval_episodes=2, avg_max_reward=1.0,
+                  max_rewards=[0.0, 4.0], machine={"cpus": 2}, commit="abc", date="d", setting="frozen_te",
+                  preset="configs/policy/x.json")
+    for method, seed, readout, success in [("psg", 0, None, 0.5), ("lewm", 0, None, 0.5),
+                                           ("psg", 0, "cls_pixels", 1.0), ("lewm", 0, "cls_pixels", 0.0)]:
+        run = pva.run_name(method, seed, readout, "frozen_te")
+        (tmp_path / "runs" / run).mkdir(parents=True)
+        (tmp_path / "runs" / run / "result.json").write_text(json.dumps(dict(
+            method=method, seed=seed, readout=readout or "cls", success_rate=success, **common)))
+    (tmp_path / "records").mkdir()
+    pva.report(type("A", (), {"out": tmp_path / "runs", "preset": pva.PRESET, "records": tmp_path / "records"})())
+    body = written["policy_label_free"]
+    rows = [line.split(" | ")[:5] for line in body.splitlines() if line.startswith("| `")]
+    assert rows == [["| `frozen_te`", "psg", "no", "0", "0.50 ± 0.00"], ["| `frozen_te`", "lewm", "no", "0", "0.50 ± 0.00"],
+                    ["| `frozen_te, cls_pixels`", "psg", "no", "0", "1.00 ± 0.00"],
+                    ["| `frozen_te, cls_pixels`", "lewm", "no", "0", "0.00 ± 0.00"]]
+    assert "`frozen_te`, psg vs lewm: psg 1/2 vs 1/2" in body
+    assert "`frozen_te, cls_pixels`, psg vs lewm: psg 2/2 vs 0/2" in body
+
+
 def test_a_readout_run_reuses_the_encoder_of_the_preset_run(tmp_path, monkeypatch):
     preset = json.loads(pva.PRESET.read_text())
     assert pva.encode_section(preset, None) == preset["encode"]
