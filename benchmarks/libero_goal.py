@@ -45,7 +45,7 @@ from pathlib import Path
 from results_section import (REPO, RESULTS_MD, busy_cores, fmt, generated_by, git_commit, machine, machines_line,
                              mean_std, shown, write_section)
 from runner import (BIN, Demos, RecordStore, Sitting, StageLog, encode_command, encoder_checkpoint, encoder_flags,
-                    encoder_folder, head_command, new_invocation, parameter_counts, pretrain_command,
+                    encoder_folder, head_command, new_invocation, parameter_counts, pretrain_command, resumable_train,
                     pretrained_encoder, read_json, read_stage_log, claimed_unit, unit_lock)
 
 from lerobot_psg.recipe import check_preset, flag_value
@@ -303,19 +303,29 @@ def encoder_ready(a, preset: dict, method: str, seed: int) -> bool:
     return (folder / "done.json").is_file()
 
 
-def run_step(a, preset: dict, method: str, seed: int, step: Step, tasks: dict[int, dict]) -> tuple[dict, bool]:
+def run_step(a, preset: dict, method: str, seed: int, step: Step, tasks: dict[int, dict],
+             fresh: bool = False) -> tuple[dict, bool]:
     """Run one step: what its marker keeps (its command, seconds and, for an eval, the task's results), and
-    whether it made something new (an encoder pretrained by another run or preset before is not)."""
+    whether it made something new (an encoder pretrained by another run or preset before is not). `fresh`: a step
+    it reads was made again, so a stopped training's checkpoint is of the old one and goes."""
     if step.kind == "pretrain":
         new = not encoder_ready(a, preset, method, seed)
         encoder, seconds = pretrained_encoder(a.out, method, seed, preset["pretrain"], demos_of(a, preset),
                                               common_flags(seed), PREFIX)
         return {"cmd": command_of(step), "seconds": round(seconds, 1), "encoder": str(encoder)}, new
+    print(f"{PREFIX}{step.id} ...", flush=True)
+    log = a.out / step.run / f"{step.kind}.log"
+    if step.kind == "train":  # stopped before: it goes on from its last checkpoint
+        if fresh and step.output.exists():
+            shutil.rmtree(step.output)
+        seconds, resumed = resumable_train(step.cmd, step.output, log, f"{PREFIX}{step.id}: ")
+        done = {"cmd": command_of(step), "seconds": round(seconds, 1),
+                **({"resumed_from": resumed} if resumed is not None else {})}
+        return done, True
     if step.output.exists() and step.kind != "encode":  # stopped before: it starts over (the encoder overwrites)
         shutil.rmtree(step.output)
     step.output.parent.mkdir(parents=True, exist_ok=True)
-    print(f"{PREFIX}{step.id} ...", flush=True)
-    seconds = run_logged(step.cmd, a.out / step.run / f"{step.kind}.log")
+    seconds = run_logged(step.cmd, log)
     done = {"cmd": command_of(step), "seconds": round(seconds, 1)}
     if step.kind.startswith("eval_t"):
         done["result"] = task_result(step.output / "eval_info.json", tasks)
@@ -342,7 +352,7 @@ def run_one(a, preset: dict, method: str, seed: int, tasks: dict[int, dict], sit
             return None
         t0, started = time.time(), step_context()
         try:
-            done, new = run_step(a, preset, method, seed, step, tasks)
+            done, new = run_step(a, preset, method, seed, step, tasks, fresh=changed)
         except SystemExit:
             log.write(step.id, "failed", time.time() - t0, f"see the logs under {a.out / name}")
             raise

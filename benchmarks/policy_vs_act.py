@@ -62,9 +62,10 @@ import numpy as np
 from aloha_eval import lerobot_eval_aloha_fast
 from results_section import (REPO, busy_cores, generated_by, git_commit, machine, machines_line, shown,
                              write_section)
-from runner import (BIN, Demos, RecordStore, Sitting, StageLog, encode_command, head_command, new_invocation,
-                    parameter_counts, pretrained_encoder, claimed_unit, with_flags)
+from runner import (BIN, Demos, RecordStore, Sitting, StageLog, claimed_unit, encode_command, head_command,
+                    new_invocation, parameter_counts, pretrained_encoder, ran_once, resumable_train, with_flags)
 
+from lerobot_psg.evaluation.cell_cache import checkpoint_identity
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
 from lerobot_psg.recipe import env_state_of, flag_value, reads_object_labels
 from lerobot_psg.recording_meta import recorded_render_flags
@@ -288,18 +289,24 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
                                                         Demos(REPO_ID, a.pretrain_root, a.episodes), common,
                                                         "[policy_vs_act] ")
     head = run_dir / "policy"
+    # A run stopped before (a session's end) keeps its encoding and goes on from its head's last checkpoint.
+    resumed, reads = {}, checkpoint_identity(str(encoder))  # an encoder pretrained again is another input
     if "encode" in preset or a.readout is not None:
         cmd, train_data = encode_command(encoder, encode_section(preset, a.readout), demos, run_dir / "data_encoded")
-        times["encode"] = run_logged(cmd, run_dir / "encode.log")
+        times["encode"], ran = ran_once(cmd, run_dir / "encode.done.json", run_dir / "encode.log", reads)
+        if not ran:
+            print(f"[policy_vs_act] {run_dir.name}: encoded before", flush=True)
     else:  # the head reads the frames: the encoder runs in every training step
         train_data = demos.flags()
-    times["train"] = run_logged(head_command(encoder, train_data, preset["train"], common, head),
-                                run_dir / "train.log")
+    times["train"], step = resumable_train(head_command(encoder, train_data, preset["train"], common, head), head,
+                                           run_dir / "train.log", f"[policy_vs_act] {run_dir.name}: ", reads)
+    if step is not None:
+        resumed["train"] = step
     readout = (encode_section(preset, a.readout)["visual_readout"] if "encode" in preset or a.readout
                else flag_value(preset["train"], "policy.readout.type")
                or flag_value(preset["train"], "policy.visual_readout") or "cls")  # the latter: deprecated
     return {"checkpoint": str(head / "checkpoints" / "last" / "pretrained_model"), "seconds": times,
-            "readout": readout, "encoder": str(encoder)}
+            "readout": readout, "encoder": str(encoder), **({"resumed_from": resumed} if resumed else {})}
 
 
 def run_act(a, seed: int, run_dir: Path) -> dict:
@@ -325,11 +332,11 @@ def one_run(a, method: str, seed: int, preset: dict) -> dict:
     done = finished_result(a, run_dir.name)
     if done:
         return done
-    if run_dir.exists():  # an interrupted run: start it again from nothing (its stages are not resumable)
+    if run_dir.exists() and method == "act":  # an interrupted ACT run starts over: its budget is one sitting's
         import shutil
 
         shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True)
+    run_dir.mkdir(parents=True, exist_ok=True)  # a psg_jepa run goes on (run_psg_jepa)
     print(f"[policy_vs_act] {run_dir.name} ...", flush=True)
     started = dict(machine=machine(), commit=git_commit(), date=time.strftime("%Y-%m-%d %H:%M"),  # runs span sittings
                    busy_cores_at_start=busy_cores())  # other work on the machine: its wall times would say little

@@ -283,29 +283,72 @@ def _pretrain_encoder(method: str, seed: int, wm: Path, flags: list[str], demos:
         return Path(record["encoder"]), record["seconds"]
     # The folder is named by the method, seed, flags and demos (encoder_folder), so a checkpoint in it is one of
     # this very pretraining, stopped (a session's end): LeRobot's --resume goes on from it. Anything else goes.
-    step = checkpoint_step(wm / "train") if method != "random" else None
-    if step is None and wm.exists():
-        shutil.rmtree(wm)
-    wm.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
+    step = None
     if method == "random":
+        if wm.exists():
+            shutil.rmtree(wm)
+        wm.mkdir(parents=True)
+        t0 = time.time()
         encoder = save_random_encoder(seed, wm, flags, demos)
-    elif step is None:
-        run_logged(pretrain_command(wm, flags, demos, common), wm / "pretrain.log")
-        encoder = encoder_checkpoint(wm, method)
+        seconds = time.time() - t0
     else:
-        print(f"{prefix}the {method} encoder of seed {seed}: resuming its pretraining from step {step}", flush=True)
-        config = wm / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-        run_logged([BIN / "lerobot-train", f"--config_path={config}", "--resume=true"],
-                   wm / f"pretrain.resumed_from_{step}.log")
+        if checkpoint_step(wm / "train") is None and wm.exists():
+            shutil.rmtree(wm)
+        wm.mkdir(parents=True, exist_ok=True)
+        seconds, step = resumable_train(pretrain_command(wm, flags, demos, common), wm / "train", wm / "pretrain.log",
+                                        f"{prefix}the {method} encoder of seed {seed}: ")
         encoder = encoder_checkpoint(wm, method)
-    seconds = time.time() - t0
     # A resumed pretraining's seconds are this invocation's only: resumed_from says so.
     record = {"encoder": str(encoder), "seconds": round(seconds, 1), "flags": flags}
     if step is not None:
         record["resumed_from"] = step
     write_atomic(done, json.dumps(record))
     return encoder, seconds
+
+
+def resumable_train(cmd: list, output_dir: Path, log: Path, prefix: str = "",
+                    reads: list | None = None) -> tuple[float, int | None]:
+    """lerobot-train `cmd` (its --output_dir is `output_dir`), resumed with LeRobot's --resume from the last
+    complete checkpoint of a run of the same command that was stopped (a session's end); returns the seconds
+    this invocation trained and the step it resumed from (None: it started from nothing). The command, and what
+    it reads besides its flags (`reads`: checkpoint_identity of the encoder, say), are kept beside the output
+    (`<output_dir>.cmd.json`): a checkpoint of another command, or of other inputs, is never resumed: it goes."""
+    run = _what_runs(cmd, reads)
+    kept = output_dir.with_name(f"{output_dir.name}.cmd.json")
+    step = checkpoint_step(output_dir)
+    if step is not None and kept.is_file() and read_json(kept) != run:
+        print(f"{prefix}the checkpoint in {output_dir} is of another command or input: training from the start",
+              flush=True)
+        step = None
+    if step is None:
+        if output_dir.exists():
+            shutil.rmtree(output_dir)
+        output_dir.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(kept, json.dumps(run))
+        return run_logged(cmd, log), None
+    print(f"{prefix}resuming its training from step {step}", flush=True)
+    config = output_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    seconds = run_logged([BIN / "lerobot-train", f"--config_path={config}", "--resume=true"],
+                         log.with_name(f"{log.stem}.resumed_from_{step}{log.suffix}"))
+    return seconds, step
+
+
+def ran_once(cmd: list, marker: Path, log: Path, reads: list | None = None) -> tuple[float, bool]:
+    """A stage that is not resumable but need not run twice (an encoding): run `cmd`, then keep its command, what it
+    reads (`reads`, as resumable_train's) and its seconds in `marker`; when `marker` already holds this very
+    command and inputs, its seconds without running it. Returns the seconds and whether it ran now."""
+    run = _what_runs(cmd, reads)
+    done = read_json(marker) if marker.is_file() else None
+    if done and {k: done.get(k) for k in run} == run:
+        return done["seconds"], False
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    seconds = run_logged(cmd, log)
+    write_atomic(marker, json.dumps({**run, "seconds": round(seconds, 1)}))
+    return seconds, True
+
+
+def _what_runs(cmd: list, reads: list | None) -> dict:
+    return json.loads(json.dumps({"cmd": [str(c) for c in cmd], "reads": reads or []}))
 
 
 def save_random_encoder(seed: int, out: Path, pretrain_flags: list[str], demos: Demos) -> Path:

@@ -280,7 +280,7 @@ def test_a_readout_run_reuses_the_encoder_of_the_preset_run(tmp_path, monkeypatc
         return 5.0
 
     a = type("A", (), {"episodes": 3, "root": tmp_path / "demos", "out": tmp_path, "readout": "cls", "records": None, "setting": None})()
-    monkeypatch.setattr(pva, "run_logged", fake_run)
+    monkeypatch.setattr(runner, "run_logged", fake_run)  # the head's stages run through benchmarks/runner.py
     encoder = str(base / "world_model" / "checkpoints" / "last" / "pretrained_model")
     Path(encoder).mkdir(parents=True)
     res = pva.run_psg_jepa(a, "psg", 0, tmp_path / "psg_cls_s0", preset)
@@ -458,3 +458,42 @@ def test_a_stopped_benchmark_stops_the_run_it_started_in_its_own_session(tmp_pat
     with pytest.raises(ProcessLookupError):
         os.killpg(pid, 0)  # its session's group is gone (it was reaped: no zombie left either)
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is ours only while the benchmark runs
+
+
+def test_a_stopped_psg_jepa_run_keeps_its_encoding_and_resumes_its_head(tmp_path, monkeypatch):
+    """A session's end stops a run in its head's training, after a checkpoint: the next invocation does not encode
+    the demos again and resumes the head from that checkpoint (LeRobot's --resume); the record says from where."""
+    from types import SimpleNamespace
+
+    from test_runner import checkpointed
+
+    preset = json.loads(pva.PRESET.read_text())
+    encoder = tmp_path / "encoders" / "psg_s0" / "pretrained_model"
+    encoder.mkdir(parents=True)
+    (encoder / "model.safetensors").write_bytes(b"w")
+    monkeypatch.setattr(pva, "pretrained_encoder", lambda *args: (encoder, 60.0))
+    monkeypatch.setattr(pva, "dataset_features", lambda root: {})
+    run_dir = tmp_path / "psg_s0"
+    commands = []
+
+    def stopped_in_training(cmd, log, timeout=None):
+        commands.append([str(c) for c in cmd])
+        if Path(cmd[0]).name == "lerobot-train":
+            checkpointed(run_dir / "policy", 2000)
+            raise KeyboardInterrupt("signal 15")
+        return 5.0
+
+    a = SimpleNamespace(episodes=3, root=tmp_path / "demos", pretrain_root=tmp_path / "demos", out=tmp_path,
+                        readout=None, records=None, setting=None)
+    monkeypatch.setattr(runner, "run_logged", stopped_in_training)
+    with pytest.raises(KeyboardInterrupt):
+        pva.run_psg_jepa(a, "psg", 0, run_dir, preset)
+    assert [Path(c[0]).name for c in commands] == ["lerobot-psg-encode", "lerobot-train"]
+
+    commands.clear()
+    monkeypatch.setattr(runner, "run_logged", lambda cmd, log, timeout=None: commands.append(
+        [str(c) for c in cmd]) or 9.0)
+    res = pva.run_psg_jepa(a, "psg", 0, run_dir, preset)
+    config = run_dir / "policy" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    assert commands == [[str(runner.BIN / "lerobot-train"), f"--config_path={config}", "--resume=true"]]
+    assert res["seconds"] == {"pretrain": 60.0, "encode": 5.0, "train": 9.0} and res["resumed_from"] == {"train": 2000}

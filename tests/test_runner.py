@@ -206,3 +206,55 @@ def test_an_encoder_pretraining_stopped_after_a_checkpoint_resumes_from_it(tmp_p
     runner.pretrained_encoder(tmp_path, "lewm", 0, flags, demos, [])
     assert "--policy.type=psg_world_model" in [str(c) for c in commands[0]]
     assert not (other / "train" / "checkpoints").exists()
+
+
+def checkpointed(output_dir: Path, step: int) -> Path:
+    """`output_dir` as lerobot-train leaves it when stopped after its checkpoint of `step`."""
+    ckpt = output_dir / "checkpoints" / f"{step:06d}" / "pretrained_model"
+    ckpt.mkdir(parents=True)
+    (ckpt / "model.safetensors").write_bytes(b"weights")
+    (ckpt / "train_config.json").write_text("{}")
+    (output_dir / "checkpoints" / "last").symlink_to(f"{step:06d}")
+    return ckpt
+
+
+def test_a_head_training_stopped_after_a_checkpoint_resumes_only_with_the_same_command_and_inputs(tmp_path,
+                                                                                                 monkeypatch):
+    """resumable_train: a stopped run of the same command and inputs goes on from its last checkpoint; one of
+    another command, or with other inputs (an encoder pretrained again), starts from nothing and its checkpoints
+    go; without a checkpoint it starts from nothing."""
+    commands = []
+    monkeypatch.setattr(runner, "run_logged", lambda cmd, log, timeout=None: commands.append(cmd) or 5.0)
+    head = tmp_path / "run" / "policy"
+    cmd = ["lerobot-train", "--policy.type=psg_jepa", "--steps=10000", f"--output_dir={head}"]
+    assert runner.resumable_train(cmd, head, tmp_path / "run" / "train.log", reads=[["model", 1, 2]]) == (5.0, None)
+    assert commands == [cmd]
+    checkpointed(head, 2000)  # the session ended after step 2000's checkpoint
+    commands.clear()
+    seconds, step = runner.resumable_train(cmd, head, tmp_path / "run" / "train.log", reads=[["model", 1, 2]])
+    assert (seconds, step) == (5.0, 2000)
+    config = head / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    assert [str(c) for c in commands[0][1:]] == [f"--config_path={config}", "--resume=true"]
+    assert (head / "checkpoints" / "002000").is_dir()
+
+    commands.clear()  # the encoder it reads was pretrained again: its checkpoint is of the old one
+    assert runner.resumable_train(cmd, head, tmp_path / "run" / "train.log", reads=[["model", 1, 3]])[1] is None
+    assert commands == [cmd] and not head.exists()  # (the mocked lerobot-train wrote nothing)
+    checkpointed(head, 2000)
+    commands.clear()  # another command (the preset's steps changed)
+    other = [*cmd[:2], "--steps=20000", cmd[3]]
+    assert runner.resumable_train(other, head, tmp_path / "run" / "train.log", reads=[["model", 1, 3]])[1] is None
+    assert commands == [other] and not head.exists()
+
+
+def test_a_stage_run_once_is_not_run_again_for_the_same_command_and_inputs(tmp_path, monkeypatch):
+    commands = []
+    monkeypatch.setattr(runner, "run_logged", lambda cmd, log, timeout=None: commands.append(cmd) or 7.0)
+    marker, log = tmp_path / "encode.done.json", tmp_path / "encode.log"
+    cmd = ["lerobot-psg-encode", "--encoder=/x"]
+    assert runner.ran_once(cmd, marker, log, reads=[1]) == (7.0, True)
+    assert runner.ran_once(cmd, marker, log, reads=[1]) == (7.0, False) and len(commands) == 1
+    assert runner.ran_once(cmd, marker, log, reads=[2]) == (7.0, True) and len(commands) == 2  # another encoder
+    assert runner.ran_once([*cmd, "--x"], marker, log, reads=[2]) == (7.0, True) and len(commands) == 3
+    marker.write_text('{"cmd": ')  # cut short by a kill: run again
+    assert runner.ran_once(cmd, marker, log, reads=[2])[1] and len(commands) == 4
