@@ -455,10 +455,11 @@ def report(a) -> None:
                         if r["method"] == "act" and r.get("budget_from", "").startswith("the mean"))
     unrecorded = [r["run"] for r in rows if "machine" not in r]
     # A run beside other work has wall times that say little (its success does not depend on them).
-    busy = [f"{r['run']} ({busiest(r):.1f} cores busy)" for r in rows if busiest(r) > BUSY_CORES]
+    busy = incomparable_times(rows)
     where = machines_line([r["machine"] for r in rows if "machine" in r]) + (
         f" Runs that predate recording their machine: {', '.join(unrecorded)}." if unrecorded else "") + (
-        f" Runs with other work on the machine at their start or end (their wall times are not comparable): "
+        f" Runs with other work on the machine at their start or end, or resumed (their wall times are not "
+        f"comparable): "
         f"{', '.join(busy)}." if busy else "")
     when = sorted({f"{r['date']} ({r['commit']})" for r in rows if "date" in r})
     body = "\n".join([
@@ -473,6 +474,19 @@ def report(a) -> None:
         "", *lines, "", "![policy vs ACT](policy_vs_act.png)"])
     write_section(SECTION, "psg_jepa vs ACT at equal budget", body)
     print("\n".join(lines))
+
+
+def incomparable_times(rows: list[dict]) -> list[str]:
+    """The runs whose wall times say little: timed beside other work, or resumed (only the last part's training
+    time is known)."""
+    notes = []
+    for r in rows:
+        why = [f"{busiest(r):.1f} cores busy"] if busiest(r) > BUSY_CORES else []
+        why += [f"{stage} resumed from step {step}: its last part's time only"
+                for stage, step in r.get("resumed_from", {}).items()]
+        if why:
+            notes.append(f"{r['run']} ({'; '.join(why)})")
+    return notes
 
 
 BASELINES = ("lewm", "action_idm", "random")
@@ -546,7 +560,7 @@ def report_settings(a, rows: list[dict], commit: str) -> None:
     fig.tight_layout()
     fig.savefig(REPO / "docs" / "policy_label_free.png", dpi=120)
     presets = {r["setting"]: r.get("preset") for r in rows}
-    busy = [f"{r['run']} ({busiest(r):.1f} cores busy)" for r in rows if busiest(r) > BUSY_CORES]
+    busy = incomparable_times(rows)
     when = sorted({f"{r['date']} ({r['commit']})" for r in rows})
     body = "\n".join([
         f"{generated_by('python benchmarks/policy_vs_act.py --report', commit)} "
@@ -562,7 +576,7 @@ def report_settings(a, rows: list[dict], commit: str) -> None:
         "robot state only and the head reads camera frames (and, where the setting says, the robot state). DINOv2 "
         "is not in the table: its weights cannot be downloaded on these machines.", "",
         machines_line([r["machine"] for r in rows]) + f" Runs started: {', '.join(when)}."
-        + (f" Runs with other work on the machine at their start or end (wall times not comparable): "
+        + (f" Runs with other work on the machine at their start or end, or resumed (wall times not comparable): "
            f"{', '.join(busy)}." if busy else ""), "",
         *lines, "", *verdicts, "", "![label-free policy](policy_label_free.png)"])
     write_section("policy_label_free", "The policy without object labels", body)

@@ -261,6 +261,10 @@ def test_a_label_free_setting_run_with_another_readout_is_a_row_of_its_own(tmp_p
                     ["| `frozen_te, cls_pixels`", "lewm", "no", "0", "0.00 ± 0.00"]]
     assert "`frozen_te`, psg vs lewm: psg 1/2 vs 1/2" in body
     assert "`frozen_te, cls_pixels`, psg vs lewm: psg 2/2 vs 0/2" in body
+    resumed = tmp_path / "runs" / pva.run_name("psg", 0, None, "frozen_te") / "result.json"
+    resumed.write_text(json.dumps({**json.loads(resumed.read_text()), "resumed_from": {"train": 2000}}))
+    pva.report(type("A", (), {"out": tmp_path / "runs", "preset": pva.PRESET, "records": tmp_path / "records"})())
+    assert "psg_frozen_te_s0 (train resumed from step 2000: its last part's time only)" in written["policy_label_free"]
 
 
 def test_a_readout_run_reuses_the_encoder_of_the_preset_run(tmp_path, monkeypatch):
