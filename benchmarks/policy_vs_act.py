@@ -636,8 +636,9 @@ def main() -> None:
         act_demos(a.root, a.out)  # up front: a problem with ACT's copy shows before the psg runs' hours
     sitting = Sitting(a.hours, "[policy_vs_act] ")
     log = StageLog(a.records, new_invocation(preset=shown(a.preset), setting=a.setting))
-    with exits_when_stopped("[policy_vs_act] ", "the run under way starts over when the same command is rerun, "
-                                                "the finished ones are kept"):
+    with exits_when_stopped("[policy_vs_act] ", "rerunning the same command keeps the finished runs; the run under "
+                                                "way keeps its encoding and resumes its head from its last "
+                                                "checkpoint (ACT starts over)"):
         for seed in seeds:
             for method in a.methods.split(","):
                 run_in_turn(a, method, seed, preset, sitting, log)
