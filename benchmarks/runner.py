@@ -292,9 +292,7 @@ def _pretrain_encoder(method: str, seed: int, wm: Path, flags: list[str], demos:
         encoder = save_random_encoder(seed, wm, flags, demos)
         seconds = time.time() - t0
     else:
-        if checkpoint_step(wm / "train") is None and wm.exists():
-            shutil.rmtree(wm)
-        wm.mkdir(parents=True, exist_ok=True)
+        wm.mkdir(parents=True, exist_ok=True)  # resumable_train clears a stopped run without a checkpoint
         seconds, step = resumable_train(pretrain_command(wm, flags, demos, common), wm / "train", wm / "pretrain.log",
                                         f"{prefix}the {method} encoder of seed {seed}: ")
         encoder = encoder_checkpoint(wm, method)
@@ -338,7 +336,7 @@ def ran_once(cmd: list, marker: Path, log: Path, reads: list | None = None) -> t
     reads (`reads`, as resumable_train's) and its seconds in `marker`; when `marker` already holds this very
     command and inputs, its seconds without running it. Returns the seconds and whether it ran now."""
     run = _what_runs(cmd, reads)
-    done = read_json(marker) if marker.is_file() else None
+    done = read_json(marker)
     if done and {k: done.get(k) for k in run} == run:
         return done["seconds"], False
     marker.parent.mkdir(parents=True, exist_ok=True)
