@@ -533,6 +533,7 @@ def report_settings(a, rows: list[dict], commit: str) -> None:
     verdicts = []
     fig, ax = plt.subplots(figsize=(1.6 * len(settings) + 3, 3))
     width = 0.8 / max(len(methods), 1)
+    labelled = set()  # each encoder named once in the legend, where its first bar is (not every setting has each)
     for i, setting in enumerate(settings):
         for j, method in enumerate(methods):
             rs = [r for r in rows if (r["setting"], r["method"]) == (setting, method)]
@@ -545,7 +546,9 @@ def report_settings(a, rows: list[dict], commit: str) -> None:
                          f"{np.mean([r['train_seconds'] for r in rs]) / 60:.0f} min | "
                          f"{np.mean([r['eval_seconds'] for r in rs]) / 60:.0f} min |")
             x = i + (j - (len(methods) - 1) / 2) * width
-            ax.bar(x, s.mean(), width * 0.9, color=f"C{j}", label=ENCODER_NAMES[method] if i == 0 else None)
+            ax.bar(x, s.mean(), width * 0.9, color=f"C{j}",
+                   label=None if method in labelled else ENCODER_NAMES[method])
+            labelled.add(method)
             ax.scatter([x] * len(s), s, color="black", zorder=3, s=10)
         psg = [r for r in rows if (r["setting"], r["method"]) == (setting, "psg")]
         for base in BASELINES:

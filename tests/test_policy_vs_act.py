@@ -267,6 +267,30 @@ def test_a_label_free_setting_run_with_another_readout_is_a_row_of_its_own(tmp_p
     assert "psg_frozen_te_s0 (train resumed from step 2000: its last part's time only)" in written["policy_label_free"]
 
 
+def test_the_label_free_plot_names_every_encoder_even_one_absent_from_the_first_setting(tmp_path, monkeypatch):
+    """The legend used to name only the encoders of the first setting drawn: random init, run only in a later one,
+    was an unnamed red bar."""
+    import matplotlib.figure
+
+    legends = []
+    monkeypatch.setattr(pva, "REPO", tmp_path)
+    monkeypatch.setattr(pva, "write_section", lambda name, heading, body: None)
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: legends.append(
+        [t.get_text() for ax in fig.axes for t in ax.get_legend().get_texts()]))
+    (tmp_path / "docs").mkdir()
+    common = dict(train_seconds=60, eval_seconds=30, episodes=3, eval_episodes=2, avg_max_reward=1.0,
+                  max_rewards=[0.0, 4.0], machine={"cpus": 2}, commit="abc", date="d", readout="cls",
+                  preset="configs/policy/x.json")
+    for method, setting in [("psg", "paper"), ("lewm", "paper"), ("psg", "frozen_te"), ("random", "frozen_te")]:
+        run = pva.run_name(method, 0, None, setting)
+        (tmp_path / "runs" / run).mkdir(parents=True)
+        (tmp_path / "runs" / run / "result.json").write_text(json.dumps(dict(
+            method=method, seed=0, setting=setting, success_rate=0.5, **common)))
+    (tmp_path / "records").mkdir()
+    pva.report(type("A", (), {"out": tmp_path / "runs", "preset": pva.PRESET, "records": tmp_path / "records"})())
+    assert legends[-1] == [pva.ENCODER_NAMES[m] for m in ("psg", "lewm", "random")]
+
+
 def test_a_readout_run_reuses_the_encoder_of_the_preset_run(tmp_path, monkeypatch):
     preset = json.loads(pva.PRESET.read_text())
     assert pva.encode_section(preset, None) == preset["encode"]
