@@ -67,7 +67,7 @@ from runner import (BIN, Demos, RecordStore, Sitting, StageLog, claimed_unit, en
 
 from lerobot_psg.evaluation.cell_cache import checkpoint_identity
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
-from lerobot_psg.recipe import env_state_of, flag_value, reads_object_labels
+from lerobot_psg.recipe import encode_section, env_state_of, flag_value, reads_object_labels
 from lerobot_psg.recording_meta import recorded_render_flags
 from lerobot_psg.sim.features import ENV_STATE_KEY as ENV_STATE
 from lerobot_psg.stage_runner import exits_when_stopped, run_logged
@@ -257,15 +257,6 @@ def run_name(method: str, seed: int | str, readout: str | None, setting: str | N
     if method == "act":
         return f"{method}_s{seed}"
     return "_".join([method, *([setting] if setting else []), *([readout] if readout else []), f"s{seed}"])
-
-
-def encode_section(preset: dict, readout: str | None) -> dict:
-    """The preset's "encode" section (its readout's one home), or the same with `readout` instead."""
-    encode = preset.get("encode", {"visual_readout": "cls"})
-    if readout is None:
-        return encode
-    return {"visual_readout": readout, **({"thumbnail_size": encode.get("thumbnail_size", 32)}
-                                           if readout == "cls_pixels" else {})}
 
 
 def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict:

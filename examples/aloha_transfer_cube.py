@@ -13,7 +13,7 @@ and print the success rate. Every command is printed before it runs, so each sta
     python examples/aloha_transfer_cube.py --config stock --out outputs/stock_frames --stock_eval   # stock-env frames
     python examples/aloha_transfer_cube.py --out runs/tc --train_steps 300 --eval_episodes 2   # a quicker look
     python examples/aloha_transfer_cube.py --config paper --dataset.repo_id=lerobot/aloha_sim_transfer_cube_human
-    python examples/aloha_transfer_cube.py --config frozen_labelfree --dataset.root=data/mine --out runs/mine
+    python examples/aloha_transfer_cube.py --config frozen_labelfree --readout cls_pixels --dataset.root=data/mine --out runs/mine
 
 Your own dataset: `--dataset.repo_id` and/or `--dataset.root` (LeRobot's spelling: a repo id alone is read from the
 local HF cache, or from the Hub where it is reachable) replace step 1: the encoder is pretrained and the policy trained
@@ -51,7 +51,8 @@ from pathlib import Path
 from lerobot_psg.dataset_layout import (IMAGE_PREFIX, STATE_KEY, DatasetLayoutError, aloha_joint_indices,
                                         camera_for, image_hw, joint_indices_for)
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
-from lerobot_psg.recipe import flag_value, load_preset, override, preset_needs
+from lerobot_psg.policy.readout import READOUTS
+from lerobot_psg.recipe import encode_section, flag_value, load_preset, override, preset_needs
 from lerobot_psg.recording_meta import read_recording_meta, recorded_render_flags
 from lerobot_psg.sim.features import ALOHA_CAMERAS, ENV_STATE_KEY
 from lerobot_psg.stage_runner import exits_when_stopped, run, stage_env, train_stage
@@ -213,6 +214,10 @@ def main() -> None:
     p.add_argument("--encoder_path", default=None,
                    help="skip pretraining: use this psg_world_model checkpoint (folder or Hub repo id)")
     p.add_argument("--stock_eval", action="store_true", help="also run lerobot-eval on the stock aloha env")
+    p.add_argument("--readout", choices=tuple(READOUTS), default=None,
+                   help="what the head reads of a frozen encoder, in place of the preset's 'encode' readout: e.g. "
+                        "cls_pixels (the latent and a 32x32 thumbnail of each frame); give it a new --out (a rerun "
+                        "skips the stages it finished)")
     own_data = p.add_argument_group("your own dataset, in place of recording demos")
     own_data.add_argument("--dataset.repo_id", dest="dataset_repo_id", default=None,
                           help="a LeRobot dataset: read from --dataset.root, else the local HF cache, else the Hub")
@@ -233,6 +238,12 @@ def main() -> None:
         p.error("--episodes is the number of demos to record; with --dataset.* the dataset's episodes are used")
 
     preset = load_preset(a.config)
+    if a.readout is not None:
+        if "encode" not in preset:
+            p.error(f"--readout picks what the head reads of a frozen encoder's encoded frames; --config {a.config} "
+                    "trains the encoder with the head (no 'encode' section): set --policy.readout.type in its "
+                    "'train' flags instead, or pick a frozen preset (cpu, frozen_labelfree)")
+        preset = {**preset, "encode": encode_section(preset, a.readout)}
     device = a.device or preset["device"]
     out = a.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -325,7 +336,7 @@ def main() -> None:
         overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
         results[stage] = (flag_value(flags, "env.type"), flag_value(flags, "env.task"), overall)
 
-    summary = {"config": a.config, "device": device,
+    summary = {"config": a.config, **({"readout": a.readout} if a.readout else {}), "device": device,
                **({"dataset": {"repo_id": own.repo_id, "root": str(own.root)}} if own_dataset else {}),
                "checkpoint": str(ckpt), "seconds": timings, "total_seconds": round(sum(timings.values()), 1),
                **{f"{stage}_success_rate": r["pc_success"] / 100 for stage, (_, _, r) in results.items()},

@@ -52,6 +52,18 @@ def check_preset(preset: dict, name: str) -> None:
                          "and \"render_size\" in 'record' only")
 
 
+def encode_section(preset: dict, readout: str | None = None) -> dict:
+    """The preset's "encode" section (its readout's one home), or the same with `readout` in place of its readout
+    (`--readout` of the example and of benchmarks/policy_vs_act.py): the cameras it encodes are kept, and a
+    thumbnail size only goes with "cls_pixels" (the preset's, else the readout's default)."""
+    encode = preset.get("encode", {"visual_readout": "cls"})
+    if readout is None:
+        return encode
+    kept = {k: v for k, v in encode.items() if k not in ("visual_readout", "thumbnail_size")}
+    return {"visual_readout": readout, **({"thumbnail_size": encode.get("thumbnail_size", 32)}
+                                           if readout == "cls_pixels" else {}), **kept}
+
+
 def override(flags: list[str], name: str, value) -> list[str]:
     """Replace (or add) `--name=value` in a list of CLI flags."""
     if value is None:

@@ -128,17 +128,31 @@ def test_the_example_trains_and_evaluates_on_it(hub_layout, paper_run):
 
 
 def test_a_frozen_preset_encodes_the_dataset_and_trains_on_it(hub_layout, paper_run, tmp_path):
+    """frozen_labelfree with --readout cls_pixels (the preset's readout is cls): the dataset is encoded with the
+    thumbnail and the head is trained to read it."""
     out = tmp_path / "frozen"
     result = run_driver("--config", "frozen_labelfree", f"--dataset.root={hub_layout}", "--out", str(out),
                         f"--encoder_path={paper_run[0] / 'world_model'}", "--train_steps", "2",
-                        "--eval_episodes", "0")
+                        "--eval_episodes", "0", "--readout", "cls_pixels")
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    assert (out / "data_encoded" / "meta" / "psg_encoded.json").is_file()
+    stored = json.loads((out / "data_encoded" / "meta" / "psg_encoded.json").read_text())
+    assert (stored["visual_readout"], stored["thumbnail_size"]) == ("cls_pixels", 32)
+    config = json.loads((out / "policy/checkpoints/last/pretrained_model/config.json").read_text())
+    assert config["readout"]["type"] == "cls_pixels"
+    assert json.loads((out / "summary.json").read_text())["readout"] == "cls_pixels"
     source = json.loads((hub_layout / "meta" / "info.json").read_text())["features"]
     encoded = json.loads((out / "data_encoded" / "meta" / "info.json").read_text())["features"]
     assert source["next.done"]["dtype"] == "bool" and encoded["next.done"]["dtype"] == "bool"
     assert (out / "policy/checkpoints/last/pretrained_model/model.safetensors").is_file()
     assert "no evaluation (--eval_episodes 0)" in result.stdout and "Trained policy (not evaluated)" in result.stdout
+
+
+def test_readout_is_refused_for_a_preset_that_fine_tunes_the_encoder(tmp_path):
+    result = run_driver("--config", "paper", "--readout", "cls_pixels", "--out", str(tmp_path / "run"))
+    assert result.returncode != 0
+    assert "--config paper trains the encoder with the head" in result.stderr
+    assert "--policy.readout.type" in result.stderr
+    assert not (tmp_path / "run" / "world_model").exists()
 
 
 def test_a_state_without_known_joints_is_refused_naming_the_flag(tmp_path):

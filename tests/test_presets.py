@@ -12,7 +12,7 @@ from lerobot_psg.policy.configuration_psg_jepa import (DEPRECATED_FLAT_KEYS, ENV
                                                     PSGJEPAConfig, ReadoutSpec, TaskSpec)
 from lerobot_psg.policy.encoded_dataset import readout_flags
 from lerobot_psg.pretrain.configuration_psg_world_model import PSGWorldModelConfig
-from lerobot_psg.recipe import check_preset, env_state_of, preset_needs, reads_object_labels
+from lerobot_psg.recipe import check_preset, encode_section, env_state_of, preset_needs, reads_object_labels
 from lerobot_psg.world_model.config import variant_names
 
 PRESETS = sorted((Path(__file__).resolve().parent.parent / "configs" / "policy").glob("*.json"))
@@ -166,3 +166,9 @@ def test_the_encode_section_states_the_cameras_the_head_reads():
     assert readout_flags({"visual_readout": "cls"}) == (["--visual_readout=cls"], ["--policy.readout.type=cls"])
     wrist = json.loads((PRESETS[0].parent / "aloha_transfer_cube_frozen_wrist.json").read_text())
     assert wrist["encode"]["cameras"] == wrist["record"]["cameras"] == ["top", "right_wrist"]
+    # Another readout in its place (--readout) keeps the cameras; a thumbnail size goes with cls_pixels only.
+    assert encode_section(wrist, "cls_pixels") == {"visual_readout": "cls_pixels", "thumbnail_size": 32,
+                                                   "cameras": ["top", "right_wrist"]}
+    assert encode_section({"encode": {"visual_readout": "cls_pixels", "thumbnail_size": 16}}, "cls") == {
+        "visual_readout": "cls"}
+    assert encode_section(wrist) is wrist["encode"]
