@@ -174,3 +174,28 @@ def test_a_head_on_two_encoded_cameras_reads_both_and_runs_on_their_frames(encod
     frames = {**{f"observation.images.{c}": torch.rand(1, 3, 24, 32) for c in cameras},
               "observation.state": torch.zeros(1, 2)}
     assert policy.select_action(frames).shape == (1, 2)
+
+
+def test_the_head_input_scale_reads_the_latent_and_the_thumbnail_apart(encoder_ckpt, synthetic_dataset, tmp_path):
+    """benchmarks/head_input_scale.py splits a cls_pixels encoding into its latent and thumbnail parts."""
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    from lerobot_psg.pretrain.statistics import read_columns
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from head_input_scale import input_scale
+
+    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "pix", "--visual_readout=cls_pixels", "--thumbnail_size=4")
+    assert res.returncode == 0, res.stderr[-2000:]
+    (row,) = input_scale(tmp_path / "pix")
+    x = read_columns(tmp_path / "pix", ["observation.encoded.top", "index"])["observation.encoded.top"]
+    assert len(row["thumbnail_std"]) == 3 * 4 * 4 and len(row["latent_std"]) == x.shape[1] - 48
+    assert np.allclose(row["thumbnail_std"], x[:, -48:].std(0), atol=1e-5)
+    assert 0 < row["latent_share"] < 1 and row["frames"] == len(x)
+    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "cls", "--visual_readout=cls")
+    assert res.returncode == 0, res.stderr[-2000:]
+    with pytest.raises(SystemExit, match="not a cls_pixels encoding"):
+        input_scale(tmp_path / "cls")
