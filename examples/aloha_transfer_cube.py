@@ -51,7 +51,7 @@ from pathlib import Path
 from lerobot_psg.dataset_layout import (IMAGE_PREFIX, STATE_KEY, DatasetLayoutError, aloha_joint_indices,
                                         camera_for, image_hw, joint_indices_for)
 from lerobot_psg.policy.encoded_dataset import readout_flags as readout_flags_of
-from lerobot_psg.policy.readout import READOUTS
+from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
 from lerobot_psg.recipe import encode_section, flag_value, load_preset, override, preset_needs
 from lerobot_psg.recording_meta import read_recording_meta, recorded_render_flags
 from lerobot_psg.sim.features import ALOHA_CAMERAS, ENV_STATE_KEY
@@ -214,7 +214,7 @@ def main() -> None:
     p.add_argument("--encoder_path", default=None,
                    help="skip pretraining: use this psg_world_model checkpoint (folder or Hub repo id)")
     p.add_argument("--stock_eval", action="store_true", help="also run lerobot-eval on the stock aloha env")
-    p.add_argument("--readout", choices=tuple(READOUTS), default=None,
+    p.add_argument("--readout", choices=VISUAL_READOUTS, default=None,
                    help="what the head reads of a frozen encoder, in place of the preset's 'encode' readout: e.g. "
                         "cls_pixels (the latent and a 32x32 thumbnail of each frame); give it a new --out (a rerun "
                         "skips the stages it finished)")
