@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_psg.policy.encoded_format import encoded_key, read_encoded_meta
+from lerobot_psg.policy.readout import PixelsReadout
 from lerobot_psg.pretrain.statistics import read_columns
 
 
@@ -35,7 +36,7 @@ def input_scale(root: Path) -> list[dict]:
     for camera, (channels, _, _) in meta["cameras"].items():
         key = encoded_key(camera)
         x = read_columns(root, [key, "index"])[key].astype(np.float32)
-        latent_dim = x.shape[1] - channels * meta["thumbnail_size"] ** 2
+        latent_dim = x.shape[1] - PixelsReadout(meta["thumbnail_size"]).thumbnail_values(channels)
         latent, pixels = x[:, :latent_dim], x[:, latent_dim:]
         rows.append({"dataset": str(root), "camera": camera, "frames": len(x), "encoder": meta.get("encoder_variant"),
                      "latent_std": latent.std(0, dtype=np.float64), "thumbnail_std": pixels.std(0, dtype=np.float64),

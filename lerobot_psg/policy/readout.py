@@ -120,7 +120,11 @@ class PixelsReadout(Readout):
         return torch.cat([encoder(images), thumbnail(encoder, images, self.thumbnail_size)], dim=-1)
 
     def frame_shape(self, encoder) -> tuple[int, ...]:
-        return (encoder.latent_dim + encoder.in_channels * self.thumbnail_size ** 2,)
+        return (encoder.latent_dim + self.thumbnail_values(encoder.in_channels),)
+
+    def thumbnail_values(self, channels: int) -> int:
+        """How many values of a frame's encoding are its thumbnail: the last ones, after the latent."""
+        return channels * self.thumbnail_size ** 2
 
     def stored(self) -> dict:
         return {**super().stored(), "thumbnail_size": self.thumbnail_size}
