@@ -115,9 +115,11 @@ def test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy(encoder_ckpt
                                        f"--output_dir={tmp_path / 'preloaded'}"],
                                capture_output=True, text=True, timeout=600)
     assert preloaded.returncode == 0, preloaded.stderr[-3000:]
-    # Images alone: only the action is normalized at load (LeRobot's pipeline still needs an observation).
+    # Images alone: only the action is normalized at load (LeRobot's pipeline still needs an observation). Its
+    # visual input z-scored: the statistics of the 2 steps x 4 samples travel with the checkpoint.
     images_only = subprocess.run(args + ["--policy.readout.type=patches", "--policy.preload_encoded=true",
-                                         "--policy.use_proprio=false", f"--output_dir={tmp_path / 'images_only'}"],
+                                         "--policy.use_proprio=false", "--policy.head.normalize_visual=true",
+                                         f"--output_dir={tmp_path / 'images_only'}"],
                                  capture_output=True, text=True, timeout=600)
     assert images_only.returncode == 0, images_only.stderr[-3000:]
     for run in ("run", "preloaded", "images_only"):
@@ -125,6 +127,8 @@ def test_lerobot_train_on_an_encoded_dataset_writes_an_image_policy(encoder_ckpt
         assert policy.config.cameras == ["observation.images.top"]
         frames = {"observation.images.top": torch.rand(1, 3, 24, 32), "observation.state": torch.zeros(1, 2)}
         assert policy.select_action(frames).shape == (1, 2)
+        assert (policy.model.visual_norm is not None) == (run == "images_only")
+    assert policy.model.visual_norm.count == 8 and policy.model.visual_norm.m2.sum() > 0
     assert LeRobotDatasetMetadata(REPO_ID, root=tmp_path / "enc").total_episodes == 4
     # On the image dataset there is nothing to preload: the error names the command that makes it.
     images = subprocess.run(args[:8] + [f"--dataset.root={synthetic_dataset}", *args[9:],

@@ -264,7 +264,8 @@ def test_a_checkpoint_with_the_flat_readout_head_and_task_settings_loads(tmp_pat
     policy.save_pretrained(tmp_path)
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["readout"] == {"type": "patches", "queries": 3, "value_dim": 4, "thumbnail_size": 32}
-    assert saved["head"] == {"hidden_dim": 48, "num_blocks": 2, "dropout": 0.1, "proprio_hidden_dim": 32}
+    assert saved["head"] == {"hidden_dim": 48, "num_blocks": 2, "dropout": 0.1, "proprio_hidden_dim": 32,
+                             "normalize_visual": False}
     assert saved["task"] == {"condition": True, "names": ["pick", "place"], "embed_dim": 8}
     assert not {"visual_readout", "thumbnail_size", "head_hidden_dim", "condition_on_task", "task_names"} & set(saved)
     for group in ("readout", "head", "task"):
@@ -379,6 +380,51 @@ def test_random_shift_moves_each_sample_by_whole_pixels_and_only_in_training():
     torch.testing.assert_close(policy.predict_action_chunk(batch), policy.predict_action_chunk(batch))
     with pytest.raises(PSGConfigError, match="random_shift"):
         make_config(random_shift=-1)
+
+
+def test_running_standardizer_z_scores_by_every_training_sample_seen():
+    """Batches merged one at a time give the moments of all of them at once; outside training they stay fixed; a
+    dimension that never moves is scaled by the floor, not blown up."""
+    from lerobot_psg.policy.head import RunningStandardizer
+
+    torch.manual_seed(0)
+    data = torch.cat([torch.randn(300, 3) * torch.tensor([5.0, 0.1, 1.0]) + torch.tensor([2.0, -1.0, 0.0]),
+                      torch.full((300, 1), 0.7)], dim=1)
+    norm = RunningStandardizer(4, min_std=0.01)
+    x = torch.randn(5, 4)
+    assert torch.equal(norm.eval()(x), x)  # nothing seen yet: passes through
+    norm.train()
+    for chunk in data.split([64, 64, 100, 72]):
+        norm(chunk)
+    torch.testing.assert_close(norm.mean, data.mean(0))
+    torch.testing.assert_close(norm.std[:3], data[:, :3].std(0, unbiased=False))
+    assert norm.std[3] == 0.01 and norm.count == 300
+    norm.eval()
+    out = norm(data)
+    torch.testing.assert_close(out[:, :3].std(0, unbiased=False), torch.ones(3))
+    torch.testing.assert_close(out[:, 3], torch.zeros(300), atol=1e-4, rtol=0)
+    assert norm.count == 300  # eval does not update
+
+
+def test_normalize_visual_standardizes_the_heads_visual_input_and_the_checkpoint_carries_it(tmp_path):
+    policy = PSGJEPAPolicy(make_config(head=HeadSpec(hidden_dim=64, normalize_visual=True)))
+    assert PSGJEPAPolicy(make_config()).model.visual_norm is None  # off by default
+    norm = policy.model.visual_norm
+    assert norm.mean.shape == (policy.model.head.input[0].normalized_shape[0] - policy.config.head.proprio_hidden_dim,)
+    policy.train()
+    torch.manual_seed(0)
+    policy.forward(train_batch(batch=4))
+    assert norm.count == 4 and norm.mean.abs().sum() > 0
+    policy.eval()
+    obs = frames()
+    before = policy.predict_action_chunk(obs)
+    assert norm.count == 4  # select_action / predict do not move the statistics
+    policy.save_pretrained(tmp_path)
+    reloaded = PSGJEPAPolicy.from_pretrained(tmp_path).eval()
+    assert torch.equal(reloaded.model.visual_norm.mean, norm.mean) and reloaded.model.visual_norm.count == 4
+    assert torch.equal(reloaded.predict_action_chunk(obs), before)
+    with pytest.raises(ValueError, match="normalize_visual"):
+        PSGJEPAPolicy(make_config(head=HeadSpec(normalize_visual=True), camera_keys=[]))
 
 
 # --- processors ----------------------------------------------------------------------------------------------

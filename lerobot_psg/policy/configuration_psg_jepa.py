@@ -108,6 +108,9 @@ class HeadSpec:
     num_blocks: int = 4
     dropout: float = 0.0
     proprio_hidden_dim: int = 256  # output size of the robot state's projector (and of the env state's)
+    # z-score each visual feature by its running moments in training (RunningStandardizer): a trained latent and a
+    # thumbnail's pixels then reach the head at one scale (benchmarks/head_input_scale.py measures the two)
+    normalize_visual: bool = False
 
 
 @dataclass
@@ -542,6 +545,9 @@ class PSGJEPAConfig(PreTrainedConfig):
         if estimate and self.camera_keys is not None and not self.camera_keys:
             raise ValueError(f"--policy.env_state={self.env_state} estimates the env state from the cameras, and "
                              "--policy.camera_keys=[] leaves none: keep a camera")
+        if self.head.normalize_visual and self.camera_keys is not None and not self.camera_keys:
+            raise ValueError("--policy.head.normalize_visual=true normalizes the cameras' features, and "
+                             "--policy.camera_keys=[] leaves none: keep a camera, or drop the flag")
         if self.camera_keys is not None and not self.camera_keys:
             if not (self.uses_proprio or self.uses_env_state):
                 raise ValueError("--policy.camera_keys=[] leaves the policy no input: keep a camera, or use "

@@ -20,6 +20,45 @@ class ResidualBlock(nn.Module):
         return x + self.dropout(self.act(self.linear(self.norm(x))))
 
 
+class RunningStandardizer(nn.Module):
+    """Per-dimension z-score, (x - mean) / max(std, min_std), by the moments of every sample seen in training.
+
+    In train mode each batch first updates the running moments (Chan et al.'s parallel merge, as the observation
+    normalizers of RL libraries do) and is then normalized by them; outside training the moments are fixed. They are
+    buffers, so a checkpoint (and an exact resume) carries them. `min_std` keeps a dimension that barely changes in
+    the demos (a background pixel) from being blown up to the scale of one that does. Before any training sample it
+    passes its input through."""
+
+    def __init__(self, dim: int, min_std: float = 1e-2):
+        super().__init__()
+        self.min_std = min_std
+        self.register_buffer("count", torch.zeros(()))
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("m2", torch.zeros(dim))  # the sum of squared deviations from `mean`
+
+    @torch.no_grad()
+    def _update(self, x: torch.Tensor) -> None:
+        x = x.detach().float()
+        n, batch_mean = float(x.shape[0]), x.mean(dim=0)
+        batch_m2 = ((x - batch_mean) ** 2).sum(dim=0)
+        total = self.count + n
+        delta = batch_mean - self.mean
+        self.mean += delta * (n / total)
+        self.m2 += batch_m2 + delta ** 2 * (self.count * n / total)
+        self.count.copy_(total)
+
+    @property
+    def std(self) -> torch.Tensor:
+        return (self.m2 / self.count.clamp_min(1)).sqrt().clamp_min(self.min_std)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training:
+            self._update(x)
+        if self.count == 0:
+            return x
+        return (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
+
+
 class ActionChunkHead(nn.Module):
     """(B, in_dim) features -> (B, chunk_size, action_dim) continuous actions in one forward pass.
 

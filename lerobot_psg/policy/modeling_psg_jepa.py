@@ -24,7 +24,7 @@ from lerobot_psg.errors import CheckpointError, PSGConfigError
 from lerobot_psg.policy.configuration_psg_jepa import PSGJEPAConfig
 from lerobot_psg.policy.checks import check_finite
 from lerobot_psg.policy.encoded_format import ENCODED_PREFIX, camera_key, chw, encoded_key, read_encoded_meta
-from lerobot_psg.policy.head import ActionChunkHead, EnvStateEstimator, ProprioProjector
+from lerobot_psg.policy.head import ActionChunkHead, EnvStateEstimator, ProprioProjector, RunningStandardizer
 from lerobot_psg.policy.preloaded import PreloadedEncodedDataset
 from lerobot_psg.training_rng import TrainingRNG, TrainingRNGMixin
 from lerobot_psg.world_model.encoder import ImageEncoder, check_image_range
@@ -415,6 +415,7 @@ class PSGJEPA(nn.Module):
             visual_dim = len(config.cameras) * 2 * self.visual_readout.features_per_frame(self.encoder, self.readout)
             if config.head_reads_visual_features:
                 in_dim += visual_dim
+        self.visual_norm = RunningStandardizer(visual_dim) if config.cameras and config.head.normalize_visual else None
         self.proprio_projector = self.env_state_projector = self.env_state_estimator = None
         projected = config.head.proprio_hidden_dim
         if config.uses_proprio:
@@ -484,8 +485,10 @@ class PSGJEPA(nn.Module):
         return self.env_state_estimator(self._visual_features(visual))
 
     def _visual_features(self, visual: Tensor) -> Tensor:
-        """`encode`'s output -> (B, F): what the head reads of every camera and frame."""
-        return self.visual_readout.decode(self.encoder, self.readout, visual, not self.config.freeze_encoder)
+        """`encode`'s output -> (B, F): what the head (and the env-state estimator) reads of every camera and frame,
+        z-scored with --policy.head.normalize_visual."""
+        features = self.visual_readout.decode(self.encoder, self.readout, visual, not self.config.freeze_encoder)
+        return features if self.visual_norm is None else self.visual_norm(features)
 
 
 def random_shift(frames: Tensor, pad: int) -> Tensor:
