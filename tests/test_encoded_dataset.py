@@ -199,6 +199,8 @@ def test_the_head_input_scale_reads_the_latent_and_the_thumbnail_apart(encoder_c
     assert len(row["thumbnail_std"]) == 3 * 4 * 4 and len(row["latent_std"]) == x.shape[1] - 48
     assert np.allclose(row["thumbnail_std"], x[:, -48:].std(0), atol=1e-5)
     assert 0 < row["latent_share"] < 1 and row["frames"] == len(x)
+    z_var = np.minimum(x.std(0) / 0.01, 1) ** 2  # normalize_visual's floor: 0.01
+    assert np.isclose(row["latent_share_z_scored"], z_var[:-48].sum() / z_var.sum(), rtol=1e-4)
     res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "cls", "--visual_readout=cls")
     assert res.returncode == 0, res.stderr[-2000:]
     with pytest.raises(SystemExit, match="not a cls_pixels encoding"):

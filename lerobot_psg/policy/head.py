@@ -20,6 +20,11 @@ class ResidualBlock(nn.Module):
         return x + self.dropout(self.act(self.linear(self.norm(x))))
 
 
+# RunningStandardizer's floor on a dimension's standard deviation. A cls_pixels thumbnail is normalized by the
+# encoder's image std (about 0.23), so this is about half a gray level of a pixel; a latent dimension varies ~100x more.
+MIN_STD = 1e-2
+
+
 class RunningStandardizer(nn.Module):
     """Per-dimension z-score, (x - mean) / max(std, min_std), by the moments of every sample seen in training.
 
@@ -29,7 +34,7 @@ class RunningStandardizer(nn.Module):
     the demos (a background pixel) from being blown up to the scale of one that does. Before any training sample it
     passes its input through."""
 
-    def __init__(self, dim: int, min_std: float = 1e-2):
+    def __init__(self, dim: int, min_std: float = MIN_STD):
         super().__init__()
         self.min_std = min_std
         self.register_buffer("count", torch.zeros(()))
