@@ -32,7 +32,8 @@ class RunningStandardizer(nn.Module):
     normalizers of RL libraries do) and is then normalized by them; outside training the moments are fixed. They are
     buffers, so a checkpoint (and an exact resume) carries them. `min_std` keeps a dimension that barely changes in
     the demos (a background pixel) from being blown up to the scale of one that does. Before any training sample it
-    passes its input through."""
+    passes its input through. Under accelerate's DDP the buffers are broadcast from the main process at every
+    forward, so the moments are those of the main process's batches (a sample of the same data)."""
 
     def __init__(self, dim: int, min_std: float = MIN_STD):
         super().__init__()
