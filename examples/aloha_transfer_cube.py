@@ -55,9 +55,12 @@ from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
 from lerobot_psg.recipe import encode_section, flag_value, load_preset, override, preset_needs
 from lerobot_psg.recording_meta import read_recording_meta, recorded_render_flags
 from lerobot_psg.sim.features import ALOHA_CAMERAS, ENV_STATE_KEY
-from lerobot_psg.stage_runner import exits_when_stopped, run, stage_env, train_stage
+from lerobot_psg.stage_runner import exits_when_stopped, run, same_command_as_before, stage_env, train_stage
 
 REPO = Path(__file__).resolve().parent.parent
+# A rerun on the same --out goes on from the stages it finished, if their commands are the same but for these flags:
+# more steps train on from the last checkpoint, and another device computes the same stage.
+REUSABLE_DESPITE = ("--steps=", "--policy.device=", "--device=")
 # The console scripts of this environment (where the plugin is installed); PSG_BIN points elsewhere, e.g. at the
 # bin/ of a `pip install --target` folder (examples/gpu_check.sh).
 BIN = Path(os.environ.get("PSG_BIN") or Path(sys.executable).parent)
@@ -217,7 +220,7 @@ def main() -> None:
     p.add_argument("--readout", choices=VISUAL_READOUTS, default=None,
                    help="what the head reads of a frozen encoder, in place of the preset's 'encode' readout: e.g. "
                         "cls_pixels (the latent and a 32x32 thumbnail of each frame); give it a new --out (a rerun "
-                        "skips the stages it finished)")
+                        "on an --out made with another readout is refused)")
     own_data = p.add_argument_group("your own dataset, in place of recording demos")
     own_data.add_argument("--dataset.repo_id", dest="dataset_repo_id", default=None,
                           help="a LeRobot dataset: read from --dataset.root, else the local HF cache, else the Hub")
@@ -278,17 +281,18 @@ def main() -> None:
     else:
         data = out / "data"
         rec = preset["record"]
+        h, w = rec["image_size"]
+        record = [BIN / "lerobot-psg-record", f"--env={preset['env']}",
+                  f"--num_episodes={a.episodes or rec['num_episodes']}", f"--root={data}", f"--image_size={h}x{w}",
+                  f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}",
+                  "--overwrite", "--resume",  # a recording killed mid-way goes on from the episodes it kept
+                  *(["--env_state"] if rec.get("env_state") else []),
+                  *(["--video=false"] if rec.get("video") is False else []),  # "video": false -> lossless frames
+                  *(["--cheap_shading=false"] if rec.get("cheap_shading") is False else []),  # shadows, multisampling
+                  *([f"--render_size={'x'.join(map(str, rec['render_size']))}"] if rec.get("render_size") else [])]
+        same_command_as_before("record", record, data, REUSABLE_DESPITE)
         if not (data / "meta" / "info.json").is_file():
-            h, w = rec["image_size"]
-            run([BIN / "lerobot-psg-record", f"--env={preset['env']}",
-                 f"--num_episodes={a.episodes or rec['num_episodes']}", f"--root={data}", f"--image_size={h}x{w}",
-                 f"--cameras={','.join(rec['cameras'])}", f"--num_workers={rec.get('num_workers', 1)}",
-                 "--overwrite", "--resume",  # a recording killed mid-way goes on from the episodes it kept
-                 *(["--env_state"] if rec.get("env_state") else []),
-                 *(["--video=false"] if rec.get("video") is False else []),  # "video": false -> lossless frames
-                 *(["--cheap_shading=false"] if rec.get("cheap_shading") is False else []),  # shadows, multisampling
-                 *([f"--render_size={'x'.join(map(str, rec['render_size']))}"] if rec.get("render_size") else [])],
-                out / "record.log", timings, "record")
+            run(record, out / "record.log", timings, "record")
         dataset = [f"--dataset.repo_id=local/{preset['env']}", f"--dataset.root={data}"]
         evals = [("eval", eval_flags(preset, data))]
         if a.stock_eval:
@@ -302,26 +306,30 @@ def main() -> None:
     if encoder is None:
         encoder = out / "world_model"
         flags = override(pretrain, "steps", a.pretrain_steps)
-        train_stage([BIN / "lerobot-train", "--policy.type=psg_world_model", *dataset, *flags, *common],
-                    encoder, int(flag_value(flags, "steps")), out / "pretrain.log", timings, "pretrain")
+        cmd = [BIN / "lerobot-train", "--policy.type=psg_world_model", *dataset, *flags, *common]
+        same_command_as_before("pretrain", cmd, encoder, REUSABLE_DESPITE)
+        train_stage(cmd, encoder, int(flag_value(flags, "steps")), out / "pretrain.log", timings, "pretrain")
 
     train_data, readout_flags = dataset, []
     if "encode" in preset:  # a frozen encoder: encode every frame once, train the head on those outputs
         encoded = out / "data_encoded"
         # The preset's encode section is the one home of the readout: the head is trained with the same.
         encode_flags, readout_flags = readout_flags_of(preset["encode"])
+        cmd = [BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags, *encode_cameras, *dataset,
+               f"--output_root={encoded}", "--overwrite", f"--device={device}"]
+        same_command_as_before("encode", cmd, encoded, REUSABLE_DESPITE)
         if not (encoded / "meta" / "psg_encoded.json").is_file():
-            run([BIN / "lerobot-psg-encode", f"--encoder={encoder}", *encode_flags, *encode_cameras, *dataset,
-                 f"--output_root={encoded}", "--overwrite", f"--device={device}"], out / "encode.log", timings,
-                "encode")
+            run(cmd, out / "encode.log", timings, "encode")
         train_data = [f"--dataset.repo_id=local/{preset['env']}_encoded", f"--dataset.root={encoded}"]
 
     policy_dir = out / "policy"
     ckpt = policy_dir / "checkpoints" / "last" / "pretrained_model"
     flags = override(train, "steps", a.train_steps)
     flags = [*flags, *readout_flags]
-    train_stage([BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data,
-                 *flags, *common], policy_dir, int(flag_value(flags, "steps")), out / "train.log", timings, "train")
+    cmd = [BIN / "lerobot-train", "--policy.type=psg_jepa", f"--policy.encoder_path={encoder}", *train_data, *flags,
+           *common]
+    same_command_as_before("train", cmd, policy_dir, REUSABLE_DESPITE)
+    train_stage(cmd, policy_dir, int(flag_value(flags, "steps")), out / "train.log", timings, "train")
 
     if eval_note:
         print(f"\n[eval] {eval_note}", flush=True)

@@ -140,6 +140,26 @@ def checkpoint_step(output_dir: Path) -> int | None:
     return int(last.resolve().name)
 
 
+def same_command_as_before(stage: str, cmd: list, output: Path, may_change: tuple[str, ...] = ("--steps=",)) -> None:
+    """A driver that skips or resumes a stage by what its `output` holds must not reuse it for another command (a
+    rerun with another --readout would evaluate the old head): the stage's command is kept beside its output
+    (`<output>.cmd.json`), and a command that differs is refused, naming the flags that differ, before anything is
+    run or removed. Flags starting with one of `may_change` may differ (`--steps`: a rerun trains on to more steps).
+    An output from before the command was kept is taken as it is."""
+    kept = output.with_name(f"{output.name}.cmd.json")
+    now = [str(c) for c in cmd if not str(c).startswith(may_change)]
+    if kept.is_file():
+        before = json.loads(kept.read_text())
+        if before != now:
+            was = " ".join(c for c in before if c not in now) or "(the same flags in another order)"
+            new = " ".join(c for c in now if c not in before)
+            raise SystemExit(f"[{stage}] {output} was made by another command: it had {was}; this one has {new}. "
+                             "Pass another --out to run with these settings (or delete this one); the earlier "
+                             "command goes on from what is there.")
+    output.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(kept, json.dumps(now))
+
+
 def train_stage(cmd: list, output_dir: Path, steps: int, log: Path, timings: dict, stage: str) -> None:
     """A lerobot-train stage that survives an interrupted session: skipped when its last checkpoint is at `steps`,
     resumed with LeRobot's --resume from the last checkpoint when it stopped before, started afresh otherwise."""

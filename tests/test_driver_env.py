@@ -119,3 +119,40 @@ def test_setup_tops_up_a_venv_installed_with_fewer_extras(tmp_path):
     assert (Path(env["PSG_VENV"]) / ".psg_installed").read_text().strip() == "aloha,libero,test"
     again = subprocess.run(setup, env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert again.returncode == 0 and "[setup] installing" not in again.stdout, again.stdout
+
+
+def test_a_stage_is_reused_only_by_the_command_that_made_it(tmp_path):
+    """same_command_as_before: the first command is kept beside the output; the same one again (or with other
+    --steps) passes, another is refused naming the flags that differ, and the kept command stays the first."""
+    from lerobot_psg.stage_runner import same_command_as_before
+
+    out = tmp_path / "policy"
+    first = ["lerobot-train", "--policy.readout.type=cls_pixels", "--steps=10"]
+    same_command_as_before("train", first, out)
+    kept = tmp_path / "policy.cmd.json"
+    assert kept.is_file()
+    same_command_as_before("train", first, out)
+    same_command_as_before("train", ["lerobot-train", "--policy.readout.type=cls_pixels", "--steps=99"], out)
+    with pytest.raises(SystemExit, match=r"\[train\] .*policy was made by another command: it had "
+                                         r"--policy.readout.type=cls_pixels; this one has --policy.readout.type=cls\b"):
+        same_command_as_before("train", ["lerobot-train", "--policy.readout.type=cls", "--steps=10"], out)
+    assert "cls_pixels" in kept.read_text()
+    with pytest.raises(SystemExit, match="it had lerobot-train; this one has lerobot-eval.*another --out"):
+        same_command_as_before("train", ["lerobot-eval", "--policy.readout.type=cls_pixels"], out)
+
+
+def test_the_driver_refuses_a_rerun_with_other_settings_on_the_same_out(tmp_path):
+    """The driver with a stand-in recording CLI that fails: a rerun on the same --out with another --episodes is
+    refused before the recorder runs (it would have gone on from the first recording's episodes)."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "lerobot-psg-record"
+    fake.write_text('#!/bin/sh\necho "recorder ran"\nexit 3\n')
+    fake.chmod(fake.stat().st_mode | stat.S_IXUSR)
+    env = {**os.environ, "PSG_BIN": str(bin_dir)}
+    base = [sys.executable, str(DRIVER), "--out", str(tmp_path / "run")]
+    first = subprocess.run(base + ["--episodes", "4"], env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert "[record] failed (exit 3)" in first.stderr, first.stderr[-2000:]
+    again = subprocess.run(base + ["--episodes", "5"], env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert again.returncode != 0 and "recorder ran" not in again.stdout
+    assert "--num_episodes=4; this one has --num_episodes=5" in again.stderr, again.stderr[-2000:]

@@ -145,6 +145,13 @@ def test_a_frozen_preset_encodes_the_dataset_and_trains_on_it(hub_layout, paper_
     assert source["next.done"]["dtype"] == "bool" and encoded["next.done"]["dtype"] == "bool"
     assert (out / "policy/checkpoints/last/pretrained_model/model.safetensors").is_file()
     assert "no evaluation (--eval_episodes 0)" in result.stdout and "Trained policy (not evaluated)" in result.stdout
+    # The same --out with the preset's own readout would reuse that encoding and head: refused, nothing touched.
+    before = (out / "data_encoded" / "meta" / "psg_encoded.json").read_text()
+    again = run_driver("--config", "frozen_labelfree", f"--dataset.root={hub_layout}", "--out", str(out),
+                       f"--encoder_path={paper_run[0] / 'world_model'}", "--train_steps", "2", "--eval_episodes", "0")
+    assert again.returncode != 0
+    assert "[encode]" in again.stderr and "--visual_readout=cls_pixels" in again.stderr and "--out" in again.stderr
+    assert (out / "data_encoded" / "meta" / "psg_encoded.json").read_text() == before
 
 
 def test_readout_is_refused_for_a_preset_that_fine_tunes_the_encoder(tmp_path):
