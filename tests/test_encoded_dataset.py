@@ -205,3 +205,34 @@ def test_the_head_input_scale_reads_the_latent_and_the_thumbnail_apart(encoder_c
     assert res.returncode == 0, res.stderr[-2000:]
     with pytest.raises(SystemExit, match="not a cls_pixels encoding"):
         input_scale(tmp_path / "cls")
+
+
+def test_the_head_throughput_benchmark_times_each_worker_count_with_the_datasets_readout(encoder_ckpt,
+                                                                                         synthetic_dataset, tmp_path):
+    """benchmarks/head_throughput.py on a tiny cls_pixels encoding (a 4x4 thumbnail, which the policy refuses
+    unless the benchmark passes the readout the dataset was encoded with): a row per worker count, the first the
+    baseline, and the JSON holds every run."""
+    import sys
+    from pathlib import Path
+
+    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "pix", "--visual_readout=cls_pixels", "--thumbnail_size=4")
+    assert res.returncode == 0, res.stderr[-2000:]
+    preset = tmp_path / "preset.json"
+    preset.write_text(json.dumps({"train": ["--policy.freeze_encoder=true", "--policy.preload_encoded=true",
+                                            "--policy.head.hidden_dim=32", "--policy.chunk_size=4",
+                                            "--policy.n_action_steps=4", "--batch_size=4", "--num_workers=0",
+                                            "--steps=10000", "--log_freq=500", "--save_freq=2000"]}))
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "head_throughput.py"
+    out = subprocess.run([sys.executable, str(script), f"--encoded={tmp_path / 'pix'}", f"--encoder={encoder_ckpt}",
+                          f"--preset={preset}", "--workers=0,1", "--rounds=1", "--steps=20", "--warmup=5",
+                          "--log_freq=5", f"--json={tmp_path / 'out.json'}"], capture_output=True, text=True,
+                         timeout=900)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    rows = [line for line in out.stdout.splitlines() if line.startswith("| 0 |") or line.startswith("| 1 |")]
+    assert len(rows) == 2 and "| 1.00x |" in rows[0]
+    result = json.loads((tmp_path / "out.json").read_text())
+    assert [r["workers"] for r in result["runs"]] == [0, 1]
+    assert all(r["steps_timed"] == 15 and r["step_s"] > 0 for r in result["runs"])
+    # A worker changes where a batch is fetched, not which: the logged losses are the same.
+    assert len(result["runs"][0]["losses"]) == 4 and result["runs"][0]["losses"] == result["runs"][1]["losses"]
+    assert "Logged losses the same in every run" in out.stdout
