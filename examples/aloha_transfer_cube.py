@@ -8,7 +8,8 @@
 
 and print the success rate. Every command is printed before it runs, so each stage can be rerun by hand.
 
-    python examples/aloha_transfer_cube.py                     # the CPU main job (2 cores, 44 min idle)
+    python examples/aloha_transfer_cube.py                     # the CPU main job, label-free (2 cores)
+    python examples/aloha_transfer_cube.py --config cpu        # the labelled recipe (the cube pose as a label)
     python examples/aloha_transfer_cube.py --config gpu        # full size, one GPU
     python examples/aloha_transfer_cube.py --config stock --out outputs/stock_frames --stock_eval   # stock-env frames
     python examples/aloha_transfer_cube.py --out runs/tc --train_steps 300 --eval_episodes 2   # a quicker look
@@ -28,10 +29,12 @@ dataset's image size otherwise (`--eval_env` overrides); where none fits, it sto
 checkpoint. `lerobot-psg-record --hub_layout` records demos laid out as the Hub's lerobot/aloha_sim_* datasets (no
 project metadata), to try this path offline.
 
-The presets live in configs/policy/aloha_transfer_cube_{cpu,gpu}.json (CLI flags per stage); `--config` also takes a
-preset file, e.g. configs/policy/aloha_insertion_cpu.json (the same recipe on ALOHA insertion). A preset's "encode"
+The presets live in configs/policy/aloha_transfer_cube_<name>.json (CLI flags per stage): labelfree (the default),
+cpu (labelled), gpu, and the settings benchmarks/policy_vs_act.py compares; `--config` also takes a
+preset file, e.g. configs/policy/aloha_insertion_cpu.json (the labelled recipe on ALOHA insertion). A preset's "encode"
 section names the readout once (and the thumbnail size for "cls_pixels"); the head is trained with the same.
-Stages whose output already exists are skipped, so an interrupted run resumes where it stopped. `--stock_eval` also
+Stages whose output already exists are skipped, so an interrupted run resumes where it stopped (a rerun with other
+settings on the same --out is refused). `--stock_eval` also
 evaluates the same checkpoint on LeRobot's stock `--env.type=aloha` (480x640, shadows: slower, and visually unlike the
 fast env).
 A training stage killed mid-way (a session limit, Ctrl-C) resumes from its last checkpoint with LeRobot's
@@ -206,8 +209,10 @@ def dataset_evals(preset: dict, own: OwnDataset, camera: str, choice: str,
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", default="cpu", help="cpu (default), gpu, a preset name (paper, frozen_labelfree, "
-                   "finetune_te, ...: configs/policy/aloha_transfer_cube_<name>.json) or a preset JSON file")
+    p.add_argument("--config", default="labelfree",
+                   help="labelfree (default: images and joints only), cpu (the labelled recipe: the cube pose as a "
+                        "training label), gpu, a preset name (paper, frozen_labelfree, finetune_te, ...: "
+                        "configs/policy/aloha_transfer_cube_<name>.json) or a preset JSON file")
     p.add_argument("--out", type=Path, default=Path("outputs/psg_aloha_transfer_cube"))
     p.add_argument("--device", default=None, help="override the preset's device (cpu, cuda, mps)")
     p.add_argument("--episodes", type=int, default=None, help="demonstrations to record")
