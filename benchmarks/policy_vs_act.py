@@ -11,8 +11,8 @@ on the same `--eval_episodes` episodes of aloha_fast (env seeds `--eval_seed` on
   demos recorded it (psg_jepa's `--policy.estimate_env_state=true` learns it as a training label), ACT trains on a
   copy of the same demos without that feature: `<out>/act_demos/`, made once by LeRobot's
   `dataset_tools.remove_feature` (videos copied as they are, not re-encoded) and reused while the demos are unchanged.
-- `psg`, `lewm`: the main job's recipe (configs/policy/aloha_transfer_cube_cpu.json: pretrain, encode, train the
-  head; the encoder's variant is the method), the whole pipeline inside the same budget.
+- `psg`, `lewm`: the labelled recipe, the main job until 2026-12-24 (configs/policy/aloha_transfer_cube_cpu.json:
+  pretrain, encode, train the head; the encoder's variant is the method), the whole pipeline inside the same budget.
 - `random`: the same head on a frozen randomly initialized encoder (no pretraining; the head gets the whole budget's
   recipe all the same).
 
