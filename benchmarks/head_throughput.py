@@ -9,7 +9,7 @@ encoder outputs: `--policy.preload_encoded=true`), only --steps, --num_workers, 
 replaced, and the readout the encoded dataset was written with. The step time is LeRobot's own updt_s + data_s (each
 log line the mean over --log_freq steps) over the windows after --warmup steps (pipeline_throughput.step_time). The
 worker counts run in turn, --rounds times, in alternating order (0, 1, 1, 0, ...), so that a neighbour that comes or
-goes shows as a spread; the ratio is against the first count (the presets' 0).
+goes shows as a spread; the ratio is against the first count (0: the data loaded in the training process).
 
 Why: with the encoder outputs preloaded, a LeRobot dataset row still carries them (3200 values for cls_pixels), and
 turning that row into tensors is about a third of a step when the main process does it (num_workers=0). A worker
@@ -35,7 +35,6 @@ from results_section import REPO, busy_cores, git_commit, machine
 
 from lerobot_psg.policy.encoded_dataset import readout_flags
 from lerobot_psg.policy.encoded_format import read_encoded_meta
-from lerobot_psg.recipe import override
 
 BIN = Path(sys.executable).parent
 PRESET = REPO / "configs" / "policy" / "aloha_transfer_cube_frozen_labelfree.json"
