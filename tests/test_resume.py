@@ -34,7 +34,7 @@ import os
 import re
 import signal
 import subprocess
-import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -75,35 +75,40 @@ def run_uninterrupted(args, out):
     return res.stdout + res.stderr
 
 
-def last_step(last) -> int | None:
-    try:
-        return int(os.readlink(last))
-    except FileNotFoundError:  # not there yet, or between LeRobot's unlink and symlink (docs/resume.md)
-        return None
+def last_step(last) -> int:
+    return int(os.readlink(last))
+
+
+# lerobot-train itself, with one change: right after LeRobot points `last` at the checkpoint of step KILL_AT, the
+# process sends itself SIGKILL. A watcher polling `last` from the test process raced the tiny run: on CI's busy cores
+# it was descheduled while training reached step STEPS, and the test failed without a kill. The kill still lands
+# mid-training, between LeRobot's own calls, exactly where the watcher meant it to.
+KILLED_TRAIN = f"""
+import os, signal, sys
+import lerobot.scripts.lerobot_train as train
+update = train.update_last_checkpoint
+def update_then_die(checkpoint_dir):
+    update(checkpoint_dir)
+    if int(checkpoint_dir.name) >= {KILL_AT}:
+        os.kill(os.getpid(), signal.SIGKILL)
+train.update_last_checkpoint = update_then_die
+sys.argv[0] = "lerobot-train"
+sys.exit(train.main())
+"""
 
 
 def run_and_kill(args, out, log_path):
-    """Start lerobot-train, SIGKILL it as soon as `last` points at checkpoint KILL_AT or later; return that step."""
+    """Run lerobot-train until `last` points at checkpoint KILL_AT, SIGKILLed there; return that step."""
     last = out / "checkpoints" / "last"
     with open(log_path, "w") as log:
-        proc = subprocess.Popen([cli("lerobot-train"), *args, f"--output_dir={out}"], stdout=log,
-                                stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 300
-        while (last_step(last) or 0) < KILL_AT:
-            assert proc.poll() is None, f"lerobot-train exited ({proc.returncode}) before a checkpoint: " + \
-                log_path.read_text()[-3000:]
-            assert time.monotonic() < deadline, "no checkpoint after 300 s"
-            time.sleep(0.005)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    assert proc.returncode == -signal.SIGKILL
+        proc = subprocess.run([str(Path(cli("lerobot-train")).parent / "python"), "-c", KILLED_TRAIN, *args,
+                               f"--output_dir={out}"], stdout=log, stderr=subprocess.STDOUT, timeout=600)
+    assert proc.returncode == -signal.SIGKILL, f"lerobot-train exited ({proc.returncode}) without the kill: " + \
+        log_path.read_text()[-3000:]
     assert not (out / "checkpoints" / f"{STEPS:06d}").exists(), \
         f"the run reached step {STEPS} before the kill: it was not killed mid-training"
-    if last_step(last) is None:  # killed between LeRobot's unlink and symlink: docs/resume.md's recovery
-        newest = max(p.name for p in last.parent.iterdir() if p.name.isdigit())
-        last.unlink(missing_ok=True)
-        last.symlink_to(newest)
-    return last_step(last)
+    assert last_step(last) == KILL_AT
+    return KILL_AT
 
 
 def break_next_checkpoint(out, step):
