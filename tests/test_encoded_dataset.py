@@ -207,11 +207,11 @@ def test_the_head_input_scale_reads_the_latent_and_the_thumbnail_apart(encoder_c
         input_scale(tmp_path / "cls")
 
 
-def test_the_head_throughput_benchmark_times_each_worker_count_with_the_datasets_readout(encoder_ckpt,
-                                                                                         synthetic_dataset, tmp_path):
+def test_the_head_throughput_benchmark_times_each_worker_and_thread_count_with_the_datasets_readout(
+        encoder_ckpt, synthetic_dataset, tmp_path):
     """benchmarks/head_throughput.py on a tiny cls_pixels encoding (a 4x4 thumbnail, which the policy refuses
-    unless the benchmark passes the readout the dataset was encoded with): a row per worker count, the first the
-    baseline, and the JSON holds every run."""
+    unless the benchmark passes the readout the dataset was encoded with): a row per worker and thread count, the
+    first the baseline, and the JSON holds every run."""
     import sys
     from pathlib import Path
 
@@ -224,15 +224,17 @@ def test_the_head_throughput_benchmark_times_each_worker_count_with_the_datasets
                                             "--steps=10000", "--log_freq=500", "--save_freq=2000"]}))
     script = Path(__file__).resolve().parent.parent / "benchmarks" / "head_throughput.py"
     out = subprocess.run([sys.executable, str(script), f"--encoded={tmp_path / 'pix'}", f"--encoder={encoder_ckpt}",
-                          f"--preset={preset}", "--workers=0,1", "--rounds=1", "--steps=20", "--warmup=5",
-                          "--log_freq=5", f"--json={tmp_path / 'out.json'}"], capture_output=True, text=True,
-                         timeout=900)
+                          f"--preset={preset}", "--workers=0,1", "--threads=1,2", "--rounds=1", "--steps=20",
+                          "--warmup=5", "--log_freq=5", f"--json={tmp_path / 'out.json'}"], capture_output=True,
+                         text=True, timeout=900)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    rows = [line for line in out.stdout.splitlines() if line.startswith("| 0 |") or line.startswith("| 1 |")]
-    assert len(rows) == 2 and "| 1.00x |" in rows[0]
+    rows = [line for line in out.stdout.splitlines() if line.startswith(("| 0 |", "| 1 |"))]
+    assert [row.split(" | ")[:2] for row in rows] == [["| 0", "1"], ["| 0", "2"], ["| 1", "1"], ["| 1", "2"]]
+    assert "| 1.00x |" in rows[0]
     result = json.loads((tmp_path / "out.json").read_text())
-    assert [r["workers"] for r in result["runs"]] == [0, 1]
+    assert [(r["workers"], r["threads"]) for r in result["runs"]] == [(0, 1), (0, 2), (1, 1), (1, 2)]
     assert all(r["steps_timed"] == 15 and r["step_s"] > 0 for r in result["runs"])
     # A worker changes where a batch is fetched, not which: the logged losses are the same.
-    assert len(result["runs"][0]["losses"]) == 4 and result["runs"][0]["losses"] == result["runs"][1]["losses"]
-    assert "Logged losses the same in every run" in out.stdout
+    one_thread = [r["losses"] for r in result["runs"] if r["threads"] == 1]
+    assert len(one_thread[0]) == 4 and one_thread[0] == one_thread[1]
+    assert "threads=1: logged losses the same in every run" in out.stdout
