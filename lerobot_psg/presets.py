@@ -3,8 +3,10 @@ optimizer and schedule built from a config's optimizer_* / scheduler_* fields. L
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from lerobot.configs.types import NormalizationMode
-from lerobot.optim.optimizers import AdamWConfig
+from lerobot.optim.optimizers import AdamWConfig, OptimizerConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 
@@ -18,10 +20,21 @@ def encoder_normalization_mapping() -> dict[str, NormalizationMode]:
             "ENV": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode.MEAN_STD}
 
 
-def adamw_preset(cfg) -> AdamWConfig:
+@OptimizerConfig.register_subclass("adamw_fused")
+@dataclass
+class FusedAdamWConfig(AdamWConfig):
+    """LeRobot's AdamW with torch's fused kernel (`torch.optim.AdamW(fused=True)`, on CPU and CUDA alike): the same
+    update in one kernel instead of LeRobot's default multi-tensor one. On the 2-core CPU the optimizer step of the
+    psg_jepa head (11 M parameters) took 20 ms instead of 130-150 ms, and it was the largest part of a head step
+    (benchmarks/head_throughput.py, docs/results.md). `fused=false` gives torch's default back."""
+
+    fused: bool = True
+
+
+def adamw_preset(cfg) -> FusedAdamWConfig:
     """AdamW from a config's optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm (both policy types)."""
-    return AdamWConfig(lr=cfg.optimizer_lr, weight_decay=cfg.optimizer_weight_decay,
-                       grad_clip_norm=cfg.optimizer_grad_clip_norm)
+    return FusedAdamWConfig(lr=cfg.optimizer_lr, weight_decay=cfg.optimizer_weight_decay,
+                            grad_clip_norm=cfg.optimizer_grad_clip_norm)
 
 
 def cosine_warmup_preset(cfg) -> CosineDecayWithWarmupSchedulerConfig:

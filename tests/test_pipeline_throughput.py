@@ -130,3 +130,19 @@ def test_tiny_run_end_to_end(video_dataset, tmp_path):
     assert "<!-- pipeline_throughput:begin -->" in text and "% of model-only" in text
     assert "| lerobot-train pyav | 1 |" in text and "| video decode |" in text and result["command"] in text
     assert "| state and action windows from memory (in the training process) | " in text
+
+
+def test_optimizer_step_benchmark_times_both_adamw_kernels_from_the_same_weights(tmp_path):
+    """benchmarks/optimizer_step.py on a tiny head: a row per AdamW kernel in alternating order, the default the
+    baseline, and one step of each from the same weights gives the same weights up to float rounding."""
+    out = subprocess.run([sys.executable, str(REPO / "benchmarks" / "optimizer_step.py"), "--in_dim=24",
+                          "--hidden_dim=16", "--num_blocks=1", "--chunk_size=2", "--action_dim=3", "--batch_size=4",
+                          "--steps=3", "--warmup=1", f"--json={tmp_path / 'out.json'}"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    result = json.loads((tmp_path / "out.json").read_text())
+    assert [r["optimizer"] for r in result["runs"]] == ["default", "fused", "fused", "default"]
+    assert [s["optimizer"] for s in result["summary"]] == ["default", "fused"]
+    assert result["summary"][0]["ratio"] == 1.0 and result["summary"][1]["ratio"] > 0
+    assert 0 <= result["max_weight_difference"] < 1e-5
+    assert "| fused | 2 |" in out.stdout

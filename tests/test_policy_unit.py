@@ -332,6 +332,7 @@ def test_unfrozen_encoder_trains_in_its_own_group_at_encoder_lr(encoder_ckpt):
     assert sum(len(g["params"]) for g in groups) == len(list(policy.parameters()))
     optimizer = policy.config.get_optimizer_preset().build(groups)
     assert [g["lr"] for g in optimizer.param_groups] == [1e-3, 1e-5]
+    assert optimizer.defaults["fused"] is True  # the fused AdamW kernel (presets.FusedAdamWConfig)
     loss, _ = policy.forward(train_batch())
     loss.backward()
     assert all(p.grad is not None for p in policy.model.encoder.vit.parameters() if p.requires_grad)
