@@ -21,18 +21,21 @@ import time
 from pathlib import Path
 
 import torch
+from lerobot.optim.optimizers import AdamWConfig
 from results_section import busy_cores, git_commit, machine
 
 from lerobot_psg.policy.head import ActionChunkHead
+from lerobot_psg.presets import FusedAdamWConfig
 
-KINDS = {"default": {}, "fused": {"fused": True}}
+# LeRobot's AdamW config against the presets' own (what lerobot-train builds for both policy types).
+KINDS = {"default": AdamWConfig, "fused": FusedAdamWConfig}
 
 
 def run(kind: str, a, seed: int = 0) -> tuple[float, dict]:
     """Mean seconds of one optimizer step after --warmup steps, and the weights after the first step."""
     torch.manual_seed(seed)
     head = ActionChunkHead(a.in_dim, a.chunk_size, a.action_dim, a.hidden_dim, a.num_blocks)
-    opt = torch.optim.AdamW(head.parameters(), lr=3e-4, weight_decay=1e-4, **KINDS[kind])
+    opt = KINDS[kind](lr=3e-4, weight_decay=1e-4).build(head.parameters())
     x, y = torch.randn(a.batch_size, a.in_dim), torch.randn(a.batch_size, a.chunk_size * a.action_dim)
     times, first = [], None
     for i in range(a.warmup + a.steps):
