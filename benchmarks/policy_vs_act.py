@@ -20,6 +20,8 @@ on the same `--eval_episodes` episodes of aloha_fast (env seeds `--eval_seed` on
 alone, without the preset's pixel thumbnail: the runs where the encoder decides what the policy knows of the cube.
 They are `<method>_<readout>_s<seed>`, reuse the world model of the same method and seed's preset run when it has
 finished (its pretraining time counts in theirs), and are rows of their own in the table.
+A frozen encoder's encoding of the demos is made once per encoder, readout and demos: a run of another setting
+that would encode the same trains on the one a finished encoding left (`encoded_elsewhere`; its seconds count in both).
 
 No method gets the true cube pose at eval: aloha_fast reports it only with `--env.include_env_state=true`, which the
 eval here never passes, and a checkpoint whose input_features lack it is never fed it.
@@ -62,8 +64,9 @@ import numpy as np
 from aloha_eval import lerobot_eval_aloha_fast
 from results_section import (REPO, busy_cores, generated_by, git_commit, machine, machines_line, shown,
                              write_section)
-from runner import (BIN, Demos, RecordStore, Sitting, StageLog, claimed_unit, encode_command, head_command,
-                    new_invocation, parameter_counts, pretrained_encoder, ran_once, resumable_train, with_flags)
+from runner import (BIN, Demos, RecordStore, Sitting, StageLog, claimed_unit, encode_command, encoded_elsewhere,
+                    head_command, new_invocation, parameter_counts, pretrained_encoder, ran_once, resumable_train,
+                    with_flags)
 
 from lerobot_psg.evaluation.cell_cache import checkpoint_identity
 from lerobot_psg.policy.configuration_psg_jepa import VISUAL_READOUTS
@@ -283,10 +286,20 @@ def run_psg_jepa(a, method: str, seed: int, run_dir: Path, preset: dict) -> dict
     # A run stopped before (a session's end) keeps its encoding and goes on from its head's last checkpoint.
     resumed, reads = {}, checkpoint_identity(str(encoder))  # an encoder pretrained again is another input
     if "encode" in preset or a.readout is not None:
-        cmd, train_data = encode_command(encoder, encode_section(preset, a.readout), demos, run_dir / "data_encoded")
-        times["encode"], ran = ran_once(cmd, run_dir / "encode.done.json", run_dir / "encode.log", reads)
-        if not ran:
-            print(f"[policy_vs_act] {run_dir.name}: encoded before", flush=True)
+        section = encode_section(preset, a.readout)
+        cmd, train_data = encode_command(encoder, section, demos, run_dir / "data_encoded")
+        # Another setting's run of the same encoder and readout encoded these demos already: its encoding is this
+        # run's (its seconds count here, as a shared pretraining's do). A run that encoded itself keeps its own.
+        shared = None if (run_dir / "encode.done.json").is_file() else encoded_elsewhere(a.out, cmd, reads)
+        if shared is not None:
+            encoded, done_encode = shared
+            cmd, train_data = encode_command(encoder, section, demos, encoded)
+            times["encode"] = done_encode["seconds"]
+            print(f"[policy_vs_act] {run_dir.name}: encoded before, by {encoded.parent.name}", flush=True)
+        else:
+            times["encode"], ran = ran_once(cmd, run_dir / "encode.done.json", run_dir / "encode.log", reads)
+            if not ran:
+                print(f"[policy_vs_act] {run_dir.name}: encoded before", flush=True)
     else:  # the head reads the frames: the encoder runs in every training step
         train_data = demos.flags()
     times["train"], step = resumable_train(head_command(encoder, train_data, preset["train"], common, head), head,

@@ -345,6 +345,23 @@ def ran_once(cmd: list, marker: Path, log: Path, reads: list | None = None) -> t
     return seconds, True
 
 
+def encoded_elsewhere(out: Path, cmd: list, reads: list | None) -> tuple[Path, dict] | None:
+    """A finished encoding under `out` (`<out>/<run>/encode.done.json`, ran_once's marker) of this very encode
+    command and inputs but for its output folder: another run's or setting's of the same frozen encoder, readout and
+    demos. Its folder and marker, or None. An encoding takes minutes and is the same whatever head reads it."""
+    def elsewhere(command) -> list[str]:
+        return [c for c in map(str, command) if not c.startswith("--output_root=")]
+
+    want = _what_runs(elsewhere(cmd), reads)
+    for marker in sorted(out.glob("*/encode.done.json")):
+        done = read_json(marker)
+        folder = next((Path(c.removeprefix("--output_root=")) for c in done.get("cmd", [])
+                       if c.startswith("--output_root=")), None) if done else None
+        if folder is not None and folder.is_dir() and _what_runs(elsewhere(done["cmd"]), done.get("reads")) == want:
+            return folder, done
+    return None
+
+
 def _what_runs(cmd: list, reads: list | None) -> dict:
     return json.loads(json.dumps({"cmd": [str(c) for c in cmd], "reads": reads or []}))
 

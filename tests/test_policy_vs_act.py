@@ -525,3 +525,50 @@ def test_a_stopped_psg_jepa_run_keeps_its_encoding_and_resumes_its_head(tmp_path
     config = run_dir / "policy" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     assert commands == [[str(runner.BIN / "lerobot-train"), f"--config_path={config}", "--resume=true"]]
     assert res["seconds"] == {"pretrain": 60.0, "encode": 5.0, "train": 9.0} and res["resumed_from"] == {"train": 2000}
+
+
+def test_a_setting_of_the_same_encoder_and_readout_trains_on_the_encoding_another_setting_made(tmp_path, monkeypatch):
+    """An encoding is the same whatever head reads it: a second setting's run (another head recipe) encodes nothing
+    and trains on the first's; a run of another readout, or of another encoder, encodes its own."""
+    from types import SimpleNamespace
+
+    preset = json.loads(pva.PRESET.read_text())
+    encoders = {}
+    for seed in (0, 1):
+        encoders[seed] = tmp_path / "encoders" / f"psg_s{seed}" / "pretrained_model"
+        encoders[seed].mkdir(parents=True)
+        (encoders[seed] / "model.safetensors").write_bytes(b"w%d" % seed)
+    monkeypatch.setattr(pva, "pretrained_encoder", lambda out, method, seed, *args: (encoders[seed], 60.0))
+    monkeypatch.setattr(pva, "dataset_features", lambda root: {})
+    commands = []
+
+    def fake_run(cmd, log, timeout=None):
+        cmd = [str(c) for c in cmd]
+        commands.append(cmd)
+        root = next((c.removeprefix("--output_root=") for c in cmd if c.startswith("--output_root=")), None)
+        if root:
+            Path(root).mkdir(parents=True)
+        return 7.0
+
+    monkeypatch.setattr(runner, "run_logged", fake_run)
+
+    def run(setting, seed=0, readout=None):
+        commands.clear()
+        a = SimpleNamespace(episodes=3, root=tmp_path / "demos", pretrain_root=tmp_path / "demos", out=tmp_path,
+                            readout=readout, records=None, setting=setting)
+        res = pva.run_psg_jepa(a, "psg", seed, tmp_path / pva.run_name("psg", seed, readout, setting), preset)
+        return res, [Path(c[0]).name for c in commands]
+
+    first, ran = run("a")
+    assert ran == ["lerobot-psg-encode", "lerobot-train"]
+    second, ran = run("b")
+    assert ran == ["lerobot-train"] and second["seconds"]["encode"] == 7.0  # the encoding's own seconds
+    assert f"--dataset.root={tmp_path / 'psg_a_s0' / 'data_encoded'}" in commands[0]
+    assert not (tmp_path / "psg_b_s0" / "encode.done.json").exists()
+    _, ran = run("b", readout="cls")  # another readout: another encoding
+    assert ran == ["lerobot-psg-encode", "lerobot-train"]
+    _, ran = run("a", seed=1)  # another encoder
+    assert ran == ["lerobot-psg-encode", "lerobot-train"]
+    # The first run, run again, keeps its own encoding (a run that encoded itself never reads another's).
+    _, ran = run("a")
+    assert ran == ["lerobot-train"] and f"--dataset.root={tmp_path / 'psg_a_s0' / 'data_encoded'}" in commands[0]
