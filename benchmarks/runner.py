@@ -346,18 +346,24 @@ def ran_once(cmd: list, marker: Path, log: Path, reads: list | None = None) -> t
 
 
 def encoded_elsewhere(out: Path, cmd: list, reads: list | None) -> tuple[Path, dict] | None:
-    """A finished encoding under `out` (`<out>/<run>/encode.done.json`, ran_once's marker) of this very encode
-    command and inputs but for its output folder: another run's or setting's of the same frozen encoder, readout and
-    demos. Its folder and marker, or None. An encoding takes minutes and is the same whatever head reads it."""
-    def elsewhere(command) -> list[str]:
-        return [c for c in map(str, command) if not c.startswith("--output_root=")]
+    """A finished encoding under `out` (`<out>/<run>/encode.done.json`, ran_once's marker) of the same encoder
+    (`reads`: its identity), readout and demos as the lerobot-psg-encode command `cmd`: another run's or setting's.
+    Its folder and marker, or None. The commands are compared as lerobot-psg-encode parses them, so a flag spelled
+    out at its default matches one left out; where the output goes and the batch size do not count. An encoding
+    takes minutes and is the same whatever head reads it."""
+    from lerobot_psg.policy.encoded_dataset import argument_parser
 
-    want = _what_runs(elsewhere(cmd), reads)
+    def what(command) -> dict:
+        parsed = vars(argument_parser().parse_args([str(c) for c in command[1:]]))
+        return {k: v for k, v in parsed.items() if k not in ("output_root", "output_repo_id", "overwrite", "batch_size")}
+
+    want = what(cmd)
     for marker in sorted(out.glob("*/encode.done.json")):
         done = read_json(marker)
-        folder = next((Path(c.removeprefix("--output_root=")) for c in done.get("cmd", [])
-                       if c.startswith("--output_root=")), None) if done else None
-        if folder is not None and folder.is_dir() and _what_runs(elsewhere(done["cmd"]), done.get("reads")) == want:
+        if not done or done.get("reads") != json.loads(json.dumps(reads or [])):
+            continue
+        folder = Path(vars(argument_parser().parse_args(done["cmd"][1:]))["output_root"])
+        if folder.is_dir() and what(done["cmd"]) == want:
             return folder, done
     return None
 

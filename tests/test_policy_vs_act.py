@@ -572,3 +572,13 @@ def test_a_setting_of_the_same_encoder_and_readout_trains_on_the_encoding_anothe
     # The first run, run again, keeps its own encoding (a run that encoded itself never reads another's).
     _, ran = run("a")
     assert ran == ["lerobot-train"] and f"--dataset.root={tmp_path / 'psg_a_s0' / 'data_encoded'}" in commands[0]
+    # Compared as lerobot-psg-encode parses them: a flag spelled out at its default is the same encoding.
+    marker = tmp_path / "psg_a_s0" / "encode.done.json"
+    done = json.loads(marker.read_text())
+    assert not any(c.startswith("--batch_size") for c in done["cmd"])
+    marker.write_text(json.dumps({**done, "cmd": [*done["cmd"], "--batch_size=128", "--device=cpu"]}))
+    _, ran = run("c")
+    assert ran == ["lerobot-train"]
+    marker.write_text(json.dumps({**done, "cmd": [*done["cmd"], "--device=cuda"]}))
+    _, ran = run("d")
+    assert ran == ["lerobot-psg-encode", "lerobot-train"]
