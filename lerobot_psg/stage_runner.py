@@ -75,16 +75,20 @@ def run_logged(cmd: list, log: Path, timeout: float | None = None) -> float:
     group; with `timeout` it is stopped (SIGINT, then SIGKILL) when the time is up and this returns normally (a
     wall-clock training budget is not a failure); Ctrl-C or SIGTERM of the driver stops it too."""
     t0 = time.time()
+    proc = None
     with open(log, "w") as f:
-        proc = subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
-                                preexec_fn=default_sigint)
+        # Popen inside the try: a SIGTERM that lands just after the child started, before the wait, must stop it too
+        # (on a loaded machine the parent can lose the core for long enough; a test once saw the child run on).
         try:
+            proc = subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT,
+                                    start_new_session=True, preexec_fn=default_sigint)
             code = proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             stop_child(proc, grace_s=60, group=True)
             return time.time() - t0
         except BaseException:  # Ctrl-C (its own session does not get it) or SIGTERM: the run stops with us
-            stop_child(proc, grace_s=60, group=True)
+            if proc is not None:
+                stop_child(proc, grace_s=60, group=True)
             raise
     if code != 0:
         raise SystemExit(f"{cmd[0]} failed (exit {code}); see {log}")
