@@ -353,18 +353,22 @@ def encoded_elsewhere(out: Path, cmd: list, reads: list | None) -> tuple[Path, d
     takes minutes and is the same whatever head reads it."""
     from lerobot_psg.policy.encoded_dataset import argument_parser
 
-    def what(command) -> dict:
-        parsed = vars(argument_parser().parse_args([str(c) for c in command[1:]]))
-        return {k: v for k, v in parsed.items() if k not in ("output_root", "output_repo_id", "overwrite", "batch_size")}
+    ignored = ("output_root", "output_repo_id", "overwrite", "batch_size")
 
-    want = what(cmd)
+    def parsed(command) -> dict:
+        return vars(argument_parser().parse_args([str(c) for c in command[1:]]))
+
+    def what(flags: dict) -> dict:
+        return {k: v for k, v in flags.items() if k not in ignored}
+
+    want, identity = what(parsed(cmd)), _what_runs([], reads)["reads"]
     for marker in sorted(out.glob("*/encode.done.json")):
         done = read_json(marker)
-        if not done or done.get("reads") != json.loads(json.dumps(reads or [])):
+        if not done or done.get("reads") != identity:
             continue
-        folder = Path(vars(argument_parser().parse_args(done["cmd"][1:]))["output_root"])
-        if folder.is_dir() and what(done["cmd"]) == want:
-            return folder, done
+        flags = parsed(done["cmd"])
+        if what(flags) == want and Path(flags["output_root"]).is_dir():
+            return Path(flags["output_root"]), done
     return None
 
 
