@@ -112,6 +112,13 @@ class StageLog:
             f.write(json.dumps(entry) + "\n")
 
 
+def recorded_episodes(root: Path, planned: int, record: Path | None = None) -> int:
+    """The episodes the recorder wrote (it can write fewer when the expert fails often), from the dataset or, where
+    it is gone, from its stage's record; else the planned count."""
+    info = read_json(root / "meta" / "info.json") or (read_json(record) if record else None)
+    return int(info["total_episodes"]) if info else planned
+
+
 def read_jsonl(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
 

@@ -159,3 +159,16 @@ PRESETS: dict[str, dict] = {
         "estimate_s": {"data": 20, "pretrain": 20, "probe": 30, "rollout": 25, "plan": 30},
     },
 }
+
+DATASET_NAMES = {"aloha_transfer_cube": "ALOHA transfer cube", "ogbench_cube": "OGBench cube (play)",
+                 "ogbench_cube_task": "OGBench cube (expert task demos)"}
+
+# Where each preset's report goes: the smoke run proves nothing, so its section stays beside its outputs.
+REPORT_IN_DOCS = ("cpu", "gpu")
+
+
+def dataset_evals(p: dict, env: str) -> list[str]:
+    """The evaluations a dataset of preset `p` gets, in order: its own "evals" list, else probes and rollouts, and
+    planning where the preset plans on it."""
+    default = ["probe", "rollout", *(["plan"] if env in p["plan"] else [])]
+    return p["datasets"][env].get("evals", default)

@@ -16,6 +16,9 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))
 import study  # noqa: E402
+import study_presets  # noqa: E402
+import study_report  # noqa: E402
+from results_section import mean_std  # noqa: E402
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "WANDB_MODE": "disabled"}
 
@@ -41,7 +44,7 @@ def test_every_stage_is_built_in_order(preset, tmp_path):
     stages = study.build_stages(preset, tmp_path, ["gcidm"])
     kinds = [s.kind for s in stages]
     n_main = len(p["seeds"]) * len(p["datasets"])
-    evals = {env: study.dataset_evals(p, env) for env in p["datasets"]}
+    evals = {env: study_presets.dataset_evals(p, env) for env in p["datasets"]}
     assert evals["ogbench_cube_task"] == ["plan"] and evals["ogbench_cube"] == ["probe", "rollout", "plan"]
     assert kinds.count("data") == len(p["datasets"])
     assert kinds.count("pretrain") == n_main * len(p["encoders"]) + len(p["ablations"])
@@ -82,7 +85,7 @@ def test_every_stage_is_built_in_order(preset, tmp_path):
 def test_the_cem_section_sets_lewms_settings_beside_the_cheaper_ones(tmp_path):
     p = {**study.PRESETS["cpu"], "name": "cpu"}
     stages = study.build_stages("cpu", tmp_path, ["gcidm", "cem"], records=tmp_path / "records")
-    (section,) = [line for line in study.cem_lewm_section(p, "ogbench_cube_task", stages) if line]
+    (section,) = [line for line in study_report.cem_lewm_section(p, "ogbench_cube_task", stages) if line]
     assert "not measured yet" in section and "plan/ogbench_cube_task/cem_lewm" in section
 
     def record(stage_id: str, settings: dict, cells: dict) -> types.SimpleNamespace:
@@ -95,7 +98,7 @@ def test_the_cem_section_sets_lewms_settings_beside_the_cheaper_ones(tmp_path):
     cheap = record("plan/ogbench_cube_task/s0",
                    {"samples": 100, "elites": 10, "iterations": 10, "horizon": 5, "receding_horizon": 1},
                    {"psg": {"success": [0.1], "ms_per_step": [40.0]}})
-    text = "\n".join(study.cem_lewm_section(p, "ogbench_cube_task", [cheap, lewm]))
+    text = "\n".join(study_report.cem_lewm_section(p, "ogbench_cube_task", [cheap, lewm]))
     assert "300 samples, 30 elites, 30 iterations, horizon 5, receding horizon 5" in text
     assert "| psg | 50.0 | 120 | 10.0 | 40 |" in text and "| lewm | 25.0 | 110 |  |  |" in text
 
@@ -130,7 +133,7 @@ def test_parse_train_log_reads_the_weighted_terms():
     line = ("Training:  50%|#####     | 2/4\rINFO 2026-12-15 02:39:40 ot_train.py:641 step:1K smpl:8 ep:0 epch:0.09 "
             "loss:0.500 grdn:4.082 lr:3.4e-05 updt_s:0.041 fwd:0.262 sigreg_weighted:0.123 static_weighted:0.082 "
             "dynamic_weighted:0.050\n")
-    (w,) = study.parse_train_log(line)
+    (w,) = study_report.parse_train_log(line)
     assert w["loss"] == 0.5 and w["dynamic_weighted"] == 0.05 and w["lr"] == 3.4e-05
 
 
@@ -148,7 +151,7 @@ def test_loss_terms_read_every_resume_of_a_run_in_order(tmp_path):
     (logs / f"{stem}.resumed_from_10.log").write_text(window(1.0, 0.3))
     (logs / f"{stem}.resumed_from_2.log").write_text(window(1.0, 0.2))
     stage.output.mkdir(parents=True)
-    terms = study.loss_terms(stage, logs)
+    terms = study_report.loss_terms(stage, logs)
     assert terms["windows"] == 3 and terms["share"]["dynamic"]["final"] == 0.3
     assert abs(terms["share"]["dynamic"]["mean"] - 0.2) < 1e-9
 
@@ -180,14 +183,14 @@ def test_a_finished_stage_is_skipped_and_the_report_writes_its_section(tmp_path)
 
 def test_psg_against_lewm_wins_ties_and_loses_by_the_pooled_std():
     verdicts = {}
-    study.compare("r", study.mean_std([0.9, 0.92, 0.91]), study.mean_std([0.7, 0.72, 0.71]), True, verdicts)
-    study.compare("close r", study.mean_std([0.90, 0.95]), study.mean_std([0.91, 0.93]), True, verdicts)
-    study.compare("error", study.mean_std([0.5, 0.52]), study.mean_std([0.3, 0.31]), False, verdicts)
-    study.compare("one seed", study.mean_std([0.9]), study.mean_std([0.1]), True, verdicts)
+    study_report.compare("r", mean_std([0.9, 0.92, 0.91]), mean_std([0.7, 0.72, 0.71]), True, verdicts)
+    study_report.compare("close r", mean_std([0.90, 0.95]), mean_std([0.91, 0.93]), True, verdicts)
+    study_report.compare("error", mean_std([0.5, 0.52]), mean_std([0.3, 0.31]), False, verdicts)
+    study_report.compare("one seed", mean_std([0.9]), mean_std([0.1]), True, verdicts)
     assert [v.split(" (")[0] for v in verdicts["wins"]] == ["r"]
     assert [v.split(" (")[0] for v in verdicts["ties"]] == ["close r"]
     assert [v.split(" (")[0] for v in verdicts["loses"]] == ["error"]
-    assert verdicts[study.NO_VERDICT] == ["one seed"]
+    assert verdicts[study_report.NO_VERDICT] == ["one seed"]
 
 
 @pytest.mark.slow
@@ -410,7 +413,7 @@ def test_the_ablation_table_has_table_5s_state_and_transition_columns():
                           for t, d in (("joint_pos", 0.01), ("gripper", -0.01))},
                "pair": {"joint_vel": {l: probe_cell(state[l] - 0.3, 0.0) for l in labels}}}
     probe = types.SimpleNamespace(id=f"probe/{p['ablation_dataset']}/ablations", result=lambda: {"results": results})
-    lines = study.ablation_section(p, [probe], None)
+    lines = study_report.ablation_section(p, [probe], None)
     table = [line for line in "\n".join(lines).splitlines() if line.startswith("|")]
     cols = [c.strip() for c in table[0].split("|")[1:-1]]
     assert cols == ["Variant", "state: mean single-target r, linear", "state: mean single-target r, MLP",
@@ -429,7 +432,7 @@ def test_a_stage_made_again_shows_its_last_runs_time_and_the_total():
            {"stage": "data/x", "status": "skipped"},
            {"stage": "pretrain/y", "status": "interrupted", "seconds": 50.0},
            {"stage": "data/x", "status": "ran", "seconds": 600.0}]
-    seconds, runs = study.stage_seconds(log)
+    seconds, runs = study_report.stage_seconds(log)
     assert seconds == {"data/x": 900.0, "pretrain/y": 50.0}
     assert runs == {"data/x": [300.0, 600.0]}  # pretrain/y has not finished a run
 
