@@ -261,9 +261,11 @@ def build_stages(preset_name: str, out: Path, planners: list[str], records: Path
             extra = [*p["rollout"], f"--seed={seed}"]
         elif kind == "plan":
             extra = [*p["plan"][env], f"--seeds={','.join(map(str, p['plan_seeds']))}"]
+            cem_seeds = p.get("cem_seeds", {}).get(env)  # the preset may run CEM on some world-model seeds only
+            here = [x for x in planners if x != "cem" or cem_seeds is None or seed in cem_seeds]
             if len(plan_cli_planners()) > 1:  # a CLI from before CEM has no --planners flag (GC-IDM only)
-                extra.append(f"--planners={','.join(planners)}")
-            if "cem" in planners:
+                extra.append(f"--planners={','.join(here)}")
+            if "cem" in here:
                 extra += p["cem"]
         cmd = [str(BIN / f"lerobot-psg-{kind}"), f"--encoders={','.join(specs)}", *dataset_flags(env), *extra,
                f"--output_dir={output}"]

@@ -69,6 +69,12 @@ PRESETS: dict[str, dict] = {
         "cem": ["--cem.samples=100", "--cem.elites=10", "--cem.iterations=10"],
         # LeWM's CEM itself, measured beside that cheaper setting: CEM_LEWM's stage.
         "cem_lewm": CEM_LEWM,
+        # World-model seeds whose replay plan stage runs CEM beside GC-IDM (Table 3 is GC-IDM's). Seed 0's stage
+        # took 7560 s (2026-12-24, beside another job), about two thirds of it CEM's: 176-211 ms per env step
+        # against GC-IDM's 2-4 ms, over 200 instances of up to 50 steps for each of 3 world models. CEM on seed 0
+        # (and cem_lewm's stage) measures it beside GC-IDM on the same instances; seeds 1 and 2 plan with GC-IDM
+        # alone, so each of their plan stages fits a sitting beside its pretraining runs.
+        "cem_seeds": {"ogbench_cube_task": [0]},
         # Seconds per stage, for the dry run's estimate: pretrain is docs/scaling.md's step time; data is section 7's
         # recording rate (200 demos in 742 s, 2 workers) and a 3-episode OGBench timing here (6.6 s per episode,
         # 1 worker); the evaluations are seed 0's own stages (stage_log.jsonl of 2026-12-15: probes 653-811 s,

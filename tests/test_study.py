@@ -38,6 +38,21 @@ def statuses(records: Path) -> list[dict]:
     return [e for e in log if e["invocation"] == log[-1]["invocation"]]
 
 
+def test_a_preset_runs_cem_on_the_world_model_seeds_it_names_and_gcidm_on_every_seed(tmp_path):
+    """The cpu preset plans with CEM beside GC-IDM on seed 0 of the expert task demos only (cem_seeds): seeds 1 and 2
+    run GC-IDM alone, while seed 0's command, and every plan stage on the play data, keep CEM and its flags."""
+    stages = {s.id: s for s in study.build_stages("cpu", tmp_path, ["gcidm", "cem"])}
+    cem_flags = study.PRESETS["cpu"]["cem"]
+    for seed in (0, 1, 2):
+        for env, with_cem in (("ogbench_cube_task", seed == 0), ("ogbench_cube", True)):
+            cmd = stages[f"plan/{env}/s{seed}"].cmd
+            assert ("--planners=gcidm,cem" if with_cem else "--planners=gcidm") in cmd, (env, seed)
+            assert all((flag in cmd) == with_cem for flag in cem_flags), (env, seed)
+    # A preset without cem_seeds runs CEM on every seed it plans on.
+    smoke = {s.id: s for s in study.build_stages("smoke", tmp_path, ["gcidm", "cem"])}
+    assert "--planners=gcidm,cem" in smoke["plan/ogbench_cube_task/s0"].cmd
+
+
 @pytest.mark.parametrize("preset", ["cpu", "gpu", "smoke"])
 def test_every_stage_is_built_in_order(preset, tmp_path):
     p = study.PRESETS[preset]
