@@ -52,7 +52,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from results_section import REPO
-from runner import (RecordStore, Sitting, StageLog, claimed_unit, new_invocation, read_json, read_stage_log,
+from runner import (BIN, RecordStore, Sitting, StageLog, claimed_unit, new_invocation, read_json, read_stage_log,
                     recorded_episodes)
 from study_presets import PRESETS, REPORT_IN_DOCS, dataset_evals
 from study_report import loss_terms, report
@@ -60,7 +60,6 @@ from study_report import loss_terms, report
 from lerobot_psg.stage_runner import checkpoint_step, exits_when_stopped, run, stage_env, train_stage
 from lerobot_psg.staging import write_atomic
 
-BIN = Path(sys.executable).parent
 KINDS = ("data", "pretrain", "probe", "rollout", "plan")
 EVAL_JSON = {"probe": "probes.json", "rollout": "rollout.json", "plan": "plan.json"}
 

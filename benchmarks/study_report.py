@@ -11,16 +11,12 @@ import math
 import os
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from results_section import REPO, RESULTS_MD, fmt, generated_by, machines_line, mean_std, shown, write_section
 from runner import adopt_logs, read_invocations, read_json, read_stage_log, recorded_episodes
 from study_presets import DATASET_NAMES, PRESETS, REPORT_IN_DOCS, dataset_evals
-
-if TYPE_CHECKING:
-    from study import Stage
 
 NO_VERDICT = "no verdict"
 
@@ -42,9 +38,10 @@ def parse_train_log(text: str) -> list[dict]:
     return windows
 
 
-def loss_terms(stage: Stage, logs: Path) -> dict | None:
+def loss_terms(stage, logs: Path) -> dict | None:
     """Each term's weighted share of the total loss, from the run's logs (the pretraining logs every term and its
-    weighted contribution; the share is computed here: dynamic_weighted / loss, likewise for the others)."""
+    weighted contribution; the share is computed here: dynamic_weighted / loss, likewise for the others). `stage` is a
+    study.py Stage (its output folder and log name are read), not imported here: study.py imports this module."""
     path = stage.output / "loss_terms.json"
     cached = read_json(path)
     if cached is not None:
@@ -471,7 +468,7 @@ def stage_seconds(log: list[dict]) -> tuple[dict, dict]:
     return seconds, runs
 
 
-def report(a, stages: list[Stage]) -> Path:
+def report(a, stages: list) -> Path:
     p = {**PRESETS[a.preset], "name": a.preset}
     adopt_logs(a.out, a.records)
     invocations = read_invocations(a.records)
