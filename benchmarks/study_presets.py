@@ -25,6 +25,10 @@ CEM_LEWM = {"dataset": "ogbench_cube_task", "seed": 0, "encoders": ["psg", "lewm
             "plan": ["--env=ogbench_cube", "--protocol=replay", "--num_eval_episodes=50", "--planners=cem",
                      "--cem.receding_horizon=5", "--seeds=0"]}
 
+# Issue 31's goal for Table 3, which the report checks the measured cells against (the paper: 95.0 vs 80.7).
+PLAN_GOAL = {"dataset": "ogbench_cube_task", "epochs": 5, "success": 0.90, "over_lewm": 0.10,
+             "source": "issue 31, after the paper's Table 3 (95.0 vs 80.7)"}
+
 PRESETS: dict[str, dict] = {
     "cpu": {
         "description": "fits the 2-core CPU: section 7's pretraining recipe, each pretraining run about 20 minutes",
@@ -75,6 +79,7 @@ PRESETS: dict[str, dict] = {
         # (and cem_lewm's stage) measures it beside GC-IDM on the same instances; seeds 1 and 2 plan with GC-IDM
         # alone, so each of their plan stages fits a sitting beside its pretraining runs.
         "cem_seeds": {"ogbench_cube_task": [0]},
+        "plan_goal": PLAN_GOAL,
         # Seconds per stage, for the dry run's estimate: pretrain is docs/scaling.md's step time; data is section 7's
         # recording rate (200 demos in 742 s, 2 workers) and a 3-episode OGBench timing here (6.6 s per episode,
         # 1 worker); the evaluations are seed 0's own stages (stage_log.jsonl of 2026-12-15: probes 653-811 s,
@@ -118,6 +123,7 @@ PRESETS: dict[str, dict] = {
         "plan_floors": ["ogbench_cube_task"],
         "plan_seeds": [0, 1, 2],
         "oracles": ORACLES,  # the same check as the cpu preset's: it reads the sim state, not the images
+        "plan_goal": PLAN_GOAL,
         "cem": [],  # LeWM's own settings (the CLI's defaults)
         "estimate_s": {"data": 900, "pretrain": 3600, "probe": 600, "rollout": 120, "plan": 3600},  # guesses
     },

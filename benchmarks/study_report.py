@@ -251,6 +251,7 @@ def plan_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
                     f"`{cfg.get('protocol', 'full_task')}`):", "",
                     md_table(["Planner epochs", *epochs], rows), ""]
         out += offline_mse_table(gcidm, labels, epochs, fractions, len(runs), verdicts)
+        out += goal_check(p, env, stages, success, fractions)
         measured = [m for m, _, n in success.values() if n] + rnd
         if measured and max(measured) == 0:
             out += ["Every GC-IDM planner, and the random policy, reached **0%** of the goals: success sits at the "
@@ -290,6 +291,39 @@ def plan_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
         if all(max(c["success"]) == 0 for per in cem for c in per.values() if c.get("success")):
             out += ["CEM, too, reached 0% of the goals with every world model.", ""]
     return out + cem_lewm_section(p, env, stages)
+
+
+def goal_check(p, env, stages, success: dict, fractions: list[str]) -> list[str]:
+    """The preset's planning goal (psg's GC-IDM success at a planner budget, and its lead over lewm) against what was
+    measured, beside GC-IDM on the true simulator state at the same budget on the same instances (the oracle stage):
+    where psg's latent planner is as good as the true-state one, the planner, not the latent, holds success back."""
+    goal = p.get("plan_goal")
+    if not goal or goal["dataset"] != env:
+        return []
+    e, full = str(goal["epochs"]), str(max(float(f) for f in fractions))
+    psg, lewm = success.get(("psg", full, e)), success.get(("lewm", full, e))
+    if not psg or not psg[2]:
+        return []
+    oracle = next((s.result() for s in stages if s.id == f"plan/{env}/oracles"), None) or {}
+    state = ((oracle.get("results") or {}).get("gcidm_state") or {}).get(str(float(full)), {}).get(e, {})
+    lead = (psg[0] - lewm[0]) if lewm and lewm[2] else float("nan")
+    met = psg[0] >= goal["success"] and lead >= goal["over_lewm"]
+    lines = [f"**Against the goal** ({goal['source']}: psg's GC-IDM at least {100 * goal['success']:g}% at {e} planner "
+             f"epochs on all the training episodes, and at least {100 * goal['over_lewm']:g} points above lewm): "
+             f"psg {fmt(psg, 1, 100)}, lewm {fmt(lewm, 1, 100)} over {psg[2]} world-model seed(s), a lead of "
+             f"{100 * lead:+.1f} points: **{'met' if met else 'not met'}**."]
+    if state.get("success"):
+        s_mean = float(np.mean(state["success"]))
+        floor = ((oracle.get("results") or {}).get("random_policy") or {}).get("mean")
+        share = (f"; psg keeps {100 * (psg[0] - floor) / (s_mean - floor):.0f}% of the true-state planner's gain "
+                 f"over the random floor ({100 * floor:.1f}%)") if floor is not None and s_mean > floor else ""
+        cause = (f"the goal's {100 * goal['success']:g}% lies above what even the true state gives this planner at "
+                 f"{e} epochs, so the planner's training budget holds success back before the latent does"
+                 if s_mean < goal["success"] else
+                 f"the true state gives this planner the goal, so the latent holds success back")
+        lines.append(f"GC-IDM on the true simulator state (qpos and qvel in place of a latent, the oracle table "
+                     f"above) reaches {100 * s_mean:.1f}% at {e} epochs on the same instances{share}: {cause}.")
+    return [" ".join(lines), ""]
 
 
 def cem_lewm_section(p, env, stages) -> list[str]:

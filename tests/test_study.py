@@ -118,6 +118,25 @@ def test_the_cem_section_sets_lewms_settings_beside_the_cheaper_ones(tmp_path):
     assert "| psg | 50.0 | 120 | 10.0 | 40 |" in text and "| lewm | 25.0 | 110 |  |  |" in text
 
 
+def test_the_plan_goal_is_checked_against_the_measured_cells_and_the_true_state_planner():
+    p = {**study.PRESETS["cpu"], "name": "cpu"}
+    oracle_results = {"random_policy": {"mean": 0.2}, "gcidm_state": {"1.0": {"5": {"success": [0.8, 0.8, 0.8]}}}}
+    oracles = types.SimpleNamespace(id="plan/ogbench_cube_task/oracles", result=lambda: {"results": oracle_results})
+
+    def check(psg: list[float], lewm: list[float]) -> str:
+        success = {("psg", "1.0", "5"): mean_std(psg), ("lewm", "1.0", "5"): mean_std(lewm)}
+        return " ".join(study_report.goal_check(p, "ogbench_cube_task", [oracles], success, ["0.25", "1.0"]))
+
+    below = check([0.74, 0.70, 0.72], [0.66, 0.68, 0.67])
+    assert "psg 72.0±2.0, lewm 67.0±1.0 over 3 world-model seed(s), a lead of +5.0 points: **not met**" in below
+    # (0.72 - 0.2) / (0.8 - 0.2) of the true-state planner's gain; 80% < the 90% goal: the planner is the cap
+    assert "reaches 80.0% at 5 epochs" in below and "psg keeps 87%" in below and "training budget" in below
+    oracle_results["gcidm_state"]["1.0"]["5"]["success"] = [0.97, 0.97, 0.97]
+    assert "the latent holds success back" in check([0.74], [0.66])
+    assert "**met**" in check([0.93, 0.95], [0.80, 0.82])
+    assert study_report.goal_check(p, "ogbench_cube", [oracles], {}, ["1.0"]) == []  # the goal names its dataset
+
+
 def test_dry_run_lists_every_stage_and_runs_nothing(tmp_path, capsys):
     out = tmp_path / "cpu"
     # Records of their own: the project's committed ones (benchmarks/records) would make stages done or not needed.
