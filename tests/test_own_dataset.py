@@ -204,6 +204,15 @@ def test_the_recorder_writes_the_hub_layout(tmp_path):
         record_dataset("aloha_transfer_cube", 1, tmp_path / "x", hub_layout=True, env_state=True)
 
 
+def test_a_hub_layout_recording_has_the_hubs_400_frame_episodes_unless_told():
+    """The Hub's lerobot/aloha_sim_* episodes are 400 frames at 50 fps; the recorder's own ALOHA episodes are 300."""
+    from lerobot_psg.sim.features import ENV_SPECS
+    from lerobot_psg.sim.record import default_episode_length
+
+    assert default_episode_length("aloha_transfer_cube", hub_layout=True) == 400
+    assert default_episode_length("aloha_transfer_cube") == ENV_SPECS["aloha_transfer_cube"].episode_length == 300
+
+
 # --- what the layout says, without a run ------------------------------------------------------------------------
 def state(names, n=14):
     return {"dtype": "float32", "shape": [n], "names": names}

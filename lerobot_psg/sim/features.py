@@ -12,6 +12,9 @@ ALOHA_STATE_NAMES = [f"{side}_arm_{j}" for side in ("left", "right") for j in _A
 # The same entries as the Hub's lerobot/aloha_sim_* datasets name them (their info.json: {"motors": [...]}).
 ALOHA_HUB_NAMES = [f"{side}_{j}" for side in ("left", "right") for j in _ALOHA_JOINTS]
 ALOHA_ARM_JOINT_IDX = [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12]
+# Frames per episode of the Hub's lerobot/aloha_sim_* datasets (50 episodes of 400 at 50 fps; gym-aloha's episode
+# length), the length a --hub_layout recording takes unless told otherwise.
+ALOHA_HUB_EPISODE_LENGTH = 400
 ALOHA_CAMERAS = ("top", "angle", "front_close", "left_wrist", "right_wrist", "left_pillar", "right_pillar")
 
 ENV_STATE_KEY = "observation.environment_state"  # LeRobot's OBS_ENV_STATE

@@ -22,7 +22,8 @@ from typing import Any, Sequence
 
 from lerobot_psg.recording_meta import write_recording_meta
 from lerobot_psg.sim.episode_cache import EpisodeCache
-from lerobot_psg.sim.features import ENV_NAMES, ENV_SPECS, dataset_features, hub_layout_features, render_size_for
+from lerobot_psg.sim.features import (ALOHA_HUB_EPISODE_LENGTH, ENV_NAMES, ENV_SPECS, dataset_features,
+                                      hub_layout_features, render_size_for)
 from lerobot_psg.sim.libero_offline import LiberoOfflineError
 from lerobot_psg.staging import refuse_existing, staged_dir
 
@@ -124,6 +125,12 @@ def _worker_init():
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def default_episode_length(env: str, hub_layout: bool = False) -> int:
+    """Frames per recorded episode when --episode_length is unset: the env's own, or the Hub's 400 for a recording
+    laid out as the Hub's ALOHA datasets (the expert is done by frame 300 and holds the cube after it, as there)."""
+    return ALOHA_HUB_EPISODE_LENGTH if hub_layout else ENV_SPECS[env].episode_length
+
+
 def record_dataset(
     env: str,
     num_episodes: int,
@@ -183,7 +190,7 @@ def record_dataset(
     if episode_length is not None and episode_length < 1:
         raise ValueError(f"episode_length must be >= 1 (or left unset for {env}'s {spec.episode_length}), got "
                          f"{episode_length}")
-    length = episode_length or spec.episode_length
+    length = episode_length or default_episode_length(env, hub_layout)
     max_attempts = max_attempts or 2 * num_episodes + 5
     if seed_start < 0 or seed_start > MAX_DEMO_SEED:
         raise ValueError(f"demo seeds must lie in 0..{MAX_DEMO_SEED} (lerobot-eval uses 1000+)")
@@ -398,7 +405,8 @@ def argument_parser() -> argparse.ArgumentParser:
     p.add_argument("--render_size", default=None,
                    help="ALOHA: render the cameras at this HxW and area-average them down to --image_size (480x640 "
                         "with --cheap_shading=false: the stock env's frames as the policy sees them; slow)")
-    p.add_argument("--episode_length", type=int, default=None)
+    p.add_argument("--episode_length", type=int, default=None,
+                   help="frames per episode (default: the env's; 400 with --hub_layout, as the Hub's ALOHA datasets)")
     p.add_argument("--repo_id", default=None)
     p.add_argument("--keep_failed", nargs="?", const=True, default=False, type=_bool,
                    help="also write complete but unsuccessful episodes (for truncated test fixtures)")
