@@ -187,10 +187,12 @@ def record_dataset(
     # Every setting is checked before anything on disk is touched (an existing --root included).
     image_hw = _image_hw(spec.image_size if image_size is None else image_size)
     render_hw = _render_hw(render_size, image_hw, env)
+    default_length = default_episode_length(env, hub_layout)
     if episode_length is not None and episode_length < 1:
-        raise ValueError(f"episode_length must be >= 1 (or left unset for {env}'s {spec.episode_length}), got "
+        raise ValueError(f"episode_length must be >= 1 (or left unset for {env}'s {default_length}"
+                         f"{' with --hub_layout' if hub_layout else ''}), got "
                          f"{episode_length}")
-    length = episode_length or default_episode_length(env, hub_layout)
+    length = episode_length or default_length
     max_attempts = max_attempts or 2 * num_episodes + 5
     if seed_start < 0 or seed_start > MAX_DEMO_SEED:
         raise ValueError(f"demo seeds must lie in 0..{MAX_DEMO_SEED} (lerobot-eval uses 1000+)")
