@@ -233,12 +233,14 @@ def plan_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
     out = []
     gcidm = [r["results"].get("encoders") or {} for r in runs]
     if any(gcidm):
-        labels = [label for label in p["encoders"] if any(label in g for g in gcidm)]
+        # The floors (random init, raw pixels) are Table 3's rows too, where the plan stage ran them.
+        labels = [label for label in [*p["encoders"], *p["floors"]] if any(label in g for g in gcidm)]
         rnd = [r["results"]["random_policy"]["mean"] for r in runs if r["results"].get("random_policy")]
         success = {(label, frac, e): gcidm_stat(gcidm, label, frac, e, "success")
                    for label in labels for frac in fractions for e in epochs}
         for frac in fractions:
-            rows = [[label, *[fmt(success[label, frac, e], 1, 100) for e in epochs]] for label in labels]
+            rows = [[row_name(gcidm, label), *[fmt(success[label, frac, e], 1, 100) for e in epochs]]
+                    for label in labels]
             if rnd:
                 rows.append(["random policy", *[fmt(mean_std(rnd), 1, 100)] * len(epochs)])
             for e in epochs:
@@ -259,7 +261,7 @@ def plan_section(p, env, stages, img_dir, rel, verdicts) -> list[str]:
                     "above is the measurement that does.", ""]
         full = str(max(float(f) for f in fractions))
         series = {}
-        for label in p["encoders"]:
+        for label in labels:
             vals = [[np.mean(g[label][full][e]["success"]) for e in epochs] for g in gcidm
                     if label in g and all(g[label][full][e]["success"] for e in epochs)]
             if vals:
@@ -391,14 +393,21 @@ def gcidm_stat(gcidm: list[dict], label: str, frac: str, epochs: str, metric: st
     return mean_std([np.mean(c) for c in cells if c])
 
 
+def row_name(gcidm: list[dict], label: str) -> str:
+    """A GC-IDM table's row name, saying so where fewer stages than the table's seeds measured it (the floors were
+    added to the plan stages after seed 0's ran)."""
+    n = sum(label in g for g in gcidm)
+    return label if n == len(gcidm) else f"{label} ({n} of {len(gcidm)} seeds)"
+
+
 def offline_mse_table(gcidm: list[dict], labels: list[str], epochs: list[str], fractions: list[str], n_runs: int,
                       verdicts: dict) -> list[str]:
     """The GC-IDM planners' action error on the held-out episodes (hindsight goals, normalized actions): offline,
     it reads how well each encoder's latents determine the action to a goal, also where closed-loop success is 0."""
     if not labels:
         return []
-    rows = [[label, *[fmt(gcidm_stat(gcidm, label, frac, e, "offline_mse"), 3) for frac in fractions for e in epochs]]
-            for label in labels]
+    rows = [[row_name(gcidm, label), *[fmt(gcidm_stat(gcidm, label, frac, e, "offline_mse"), 3)
+                                       for frac in fractions for e in epochs]] for label in labels]
     if {"psg", "lewm"} <= set(labels):
         for frac in fractions:
             for e in epochs:

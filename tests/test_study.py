@@ -137,6 +137,27 @@ def test_the_plan_goal_is_checked_against_the_measured_cells_and_the_true_state_
     assert study_report.goal_check(p, "ogbench_cube", [oracles], {}, ["1.0"]) == []  # the goal names its dataset
 
 
+def test_the_plan_tables_show_the_floors_and_say_how_many_seeds_measured_each_row(tmp_path):
+    p = {**study.PRESETS["cpu"], "name": "cpu"}
+
+    def cell(success: float) -> dict:
+        return {str(float(f)): {e: {"success": [success], "offline_mse": [1 - success]} for e in ("5", "25")}
+                for f in (0.25, 1.0)}
+
+    def stage(seed: int, encoders: dict) -> types.SimpleNamespace:
+        result = {"config": {"epochs": "5,25", "data_fractions": "0.25,1.0", "max_steps": 50, "protocol": "replay"},
+                  "goal_instances": ["g"] * 200, "results": {"encoders": encoders, "random_policy": {"mean": 0.19}}}
+        return types.SimpleNamespace(id=f"plan/ogbench_cube_task/s{seed}", kind="plan", dataset="ogbench_cube_task",
+                                     result=lambda: result)
+
+    stages = [stage(0, {"psg": cell(0.8), "lewm": cell(0.6)}),
+              stage(1, {"psg": cell(0.7), "lewm": cell(0.6), "random:cpu": cell(0.3), "pixels:16": cell(0.2)})]
+    text = "\n".join(study_report.plan_section(p, "ogbench_cube_task", stages, tmp_path, str, {}))
+    assert "| psg | 75.0±7.1 | 75.0±7.1 |" in text and "| random policy | 19.0±0.0 | 19.0±0.0 |" in text
+    assert "| random:cpu (1 of 2 seeds) | 30.0 | 30.0 |" in text and "| pixels:16 (1 of 2 seeds) | 20.0 |" in text
+    assert "| random:cpu (1 of 2 seeds) | 0.700 |" in text  # the held-out action error table has them too
+
+
 def test_dry_run_lists_every_stage_and_runs_nothing(tmp_path, capsys):
     out = tmp_path / "cpu"
     # Records of their own: the project's committed ones (benchmarks/records) would make stages done or not needed.
