@@ -394,8 +394,8 @@ def gcidm_stat(gcidm: list[dict], label: str, frac: str, epochs: str, metric: st
 
 
 def row_name(gcidm: list[dict], label: str) -> str:
-    """A GC-IDM table's row name, saying so where fewer stages than the table's seeds measured it (the floors were
-    added to the plan stages after seed 0's ran)."""
+    """A GC-IDM table's row name, saying so where fewer stages than the table's seeds measured it (a stage run with
+    fewer encoders or floors than the others)."""
     n = sum(label in g for g in gcidm)
     return label if n == len(gcidm) else f"{label} ({n} of {len(gcidm)} seeds)"
 
