@@ -442,7 +442,8 @@ def report(a) -> None:
     plot = REPO / "docs" / "policy_vs_act.png"
     fig.savefig(plot, dpi=120)
     act_rows = [r for r in rows if r["method"] == "act"]
-    removed = [r["act_root"] for r in act_rows if r.get("env_state_removed")]
+    # A record keeps the absolute path of the machine that ran it; the copy's place is always <out>/act_demos.
+    removed = [f"<out>/{Path(r['act_root']).name}" for r in act_rows if r.get("env_state_removed")]
     # What ACT trained on is known from its runs only: with none finished the report says so, not "no env state".
     if not act_rows:
         env_state = "No ACT run has finished yet."

@@ -200,14 +200,16 @@ def test_report_says_act_trains_on_the_copy(tmp_path, monkeypatch):
     common = dict(seed=0, success_rate=0.5, avg_max_reward=2.0, train_seconds=60, eval_seconds=30, params=10**6,
                   trainable_params=10**6, episodes=3, eval_episodes=2)
     runs = {"psg": dict(budget_min=None, machine={"cpus": 2, "load_average_1min": 0.1}, commit="abc", date="d"),
-            "act": dict(budget_min=1.0, act_root="/x/act_demos", env_state_removed=True, act_steps=500)}
+            "act": dict(budget_min=1.0, act_root="/machine/long/gone/act_demos", env_state_removed=True, act_steps=500)}
     for method, extra in runs.items():
         (tmp_path / "runs" / f"{method}_s0").mkdir(parents=True)
         (tmp_path / "runs" / f"{method}_s0" / "result.json").write_text(json.dumps(dict(method=method, **common,
                                                                                         **extra)))
     args = type("A", (), {"out": tmp_path / "runs", "preset": pva.PRESET, "records": None})()
     pva.report(args)
-    assert "ACT trains on a copy of them without it (`/x/act_demos`)" in written["body"]
+    # named by its place under the output folder, not by the absolute path of the machine that ran it
+    assert "ACT trains on a copy of them without it (`<out>/act_demos`)" in written["body"]
+    assert "/machine/long/gone" not in written["body"]
     assert "ACT reached 500 steps" in written["body"]
     assert 'Machine: `{"cpus": 2}`.' in written["body"]  # without the load, which is not the machine
     assert "predate recording their machine: act_s0" in written["body"] and "d (abc)" in written["body"]
