@@ -207,6 +207,40 @@ def test_the_head_input_scale_reads_the_latent_and_the_thumbnail_apart(encoder_c
         input_scale(tmp_path / "cls")
 
 
+def test_the_head_input_probe_scores_each_part_on_held_out_episodes_and_needs_the_object_label(
+        encoder_ckpt, synthetic_dataset, tmp_path):
+    """benchmarks/head_input_scale.py --probe: a ridge probe from the latent and from the thumbnail to the object's
+    position (here the arm tip, which the frames show) and the robot state, scored on episodes it was not fit on;
+    demos without observation.environment_state are refused with the recorder flag that adds it."""
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    from lerobot_psg.evaluation.planar_arm_data import make_synthetic_dataset
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from head_input_scale import what_each_part_knows
+
+    demos = tmp_path / "with_tip"
+    make_synthetic_dataset(demos, num_episodes=6, length=40, env_state=True)
+    res = encode(encoder_ckpt, demos, tmp_path / "pix", "--visual_readout=cls_pixels", "--thumbnail_size=4")
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = what_each_part_knows(tmp_path / "pix", frame_stride=2)
+    assert [r["part"] for r in rows] == ["latent", "thumbnail"]
+    for r in rows:
+        assert r["frames"] == 6 * 40 // 2 and r["test_episodes"] == 1
+        assert len(r["object position"]["mae_cm"]) == 2  # the tip's (x, y): at most the first 3 values
+        assert all(np.isfinite(r[t]["r"]) for t in ("object position", "robot state"))
+    # The thumbnail shows the arm, so it places the tip better than chance on an episode it never saw.
+    assert rows[1]["object position"]["r"] > 0.3
+    res = encode(encoder_ckpt, synthetic_dataset, tmp_path / "no_tip", "--visual_readout=cls_pixels",
+                 "--thumbnail_size=4")
+    assert res.returncode == 0, res.stderr[-2000:]
+    with pytest.raises(SystemExit, match="--env_state"):
+        what_each_part_knows(tmp_path / "no_tip")
+
+
 def test_the_head_throughput_benchmark_times_each_worker_and_thread_count_with_the_datasets_readout(
         encoder_ckpt, synthetic_dataset, tmp_path):
     """benchmarks/head_throughput.py on a tiny cls_pixels encoding (a 4x4 thumbnail, which the policy refuses
