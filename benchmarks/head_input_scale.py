@@ -56,9 +56,9 @@ def visual_parts(root: Path):
     return meta, parts
 
 
-def input_scale(root: Path) -> list[dict]:
-    """One row per camera of the encoded dataset at `root`."""
-    meta, parts = visual_parts(root)
+def input_scale(root: Path, encoding=None) -> list[dict]:
+    """One row per camera of the encoded dataset at `root` (`encoding`: its `visual_parts`, when already read)."""
+    meta, parts = encoding or visual_parts(root)
     rows = []
     for camera, latent, pixels in parts:
         latent_std, pixels_std = latent.std(0, dtype=np.float64), pixels.std(0, dtype=np.float64)
@@ -71,10 +71,10 @@ def input_scale(root: Path) -> list[dict]:
     return rows
 
 
-def what_each_part_knows(root: Path, frame_stride: int = 3, seed: int = 0) -> list[dict]:
+def what_each_part_knows(root: Path, frame_stride: int = 3, seed: int = 0, encoding=None) -> list[dict]:
     """One row per camera and part (latent, thumbnail): held-out ridge probes to the object's position and the robot
-    state (module docstring)."""
-    meta, parts = visual_parts(root)
+    state (module docstring; `encoding`: the dataset's `visual_parts`, when already read)."""
+    meta, parts = encoding or visual_parts(root)
     features = json.loads((root / "meta" / "info.json").read_text())["features"]
     if ENV_STATE_KEY not in features:
         raise SystemExit(f"{root}: no {ENV_STATE_KEY} to probe for; --probe needs demos recorded with it "
@@ -109,8 +109,12 @@ def main() -> None:
     print("| encoded dataset | encoder's variant | camera | frames | latent std per dim: mean (min-max) | thumbnail std per dim: "
           "mean (min-max) | latent's share of the variance | the same, z-scored |")
     print("|---|---|---|---|---|---|---|---|")
+    probes = []
     for root in a.roots:
-        for r in input_scale(root):
+        encoding = visual_parts(root)  # read once per dataset (the largest cost here) for both tables
+        if a.probe:
+            probes += what_each_part_knows(root, a.frame_stride, encoding=encoding)
+        for r in input_scale(root, encoding):
             ls, ts = r["latent_std"], r["thumbnail_std"]
             print(f"| `{r['dataset']}` | {r['encoder']} | {r['camera']} | {r['frames']} | {ls.mean():.3f} "
                   f"({ls.min():.3f}-{ls.max():.3f}) | {ts.mean():.3f} ({ts.min():.3f}-{ts.max():.3f}) | "
@@ -121,11 +125,10 @@ def main() -> None:
     print("\n| encoded dataset | encoder's variant | camera | part | object position: r | object position: mean abs. "
           "error x, y, z (cm) | robot state: r |")
     print("|---|---|---|---|---|---|---|")
-    for root in a.roots:
-        for r in what_each_part_knows(root, a.frame_stride):
-            obj = r["object position"]
-            print(f"| `{r['dataset']}` | {r['encoder']} | {r['camera']} | {r['part']} | {obj['r']:.3f} | "
-                  f"{', '.join(f'{e:.2f}' for e in obj['mae_cm'])} | {r['robot state']['r']:.3f} |")
+    for r in probes:
+        obj = r["object position"]
+        print(f"| `{r['dataset']}` | {r['encoder']} | {r['camera']} | {r['part']} | {obj['r']:.3f} | "
+              f"{', '.join(f'{e:.2f}' for e in obj['mae_cm'])} | {r['robot state']['r']:.3f} |")
 
 
 if __name__ == "__main__":
