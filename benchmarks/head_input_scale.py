@@ -50,7 +50,7 @@ def visual_parts(root: Path):
     parts = []
     for camera, (channels, _, _) in meta["cameras"].items():
         key = encoded_key(camera)
-        x = read_columns(root, [key, "index"])[key].astype(np.float32)
+        x = read_columns(root, [key])[key].astype(np.float32)
         latent_dim = x.shape[1] - PixelsReadout(meta["thumbnail_size"]).thumbnail_values(channels)
         parts.append((camera, x[:, :latent_dim], x[:, latent_dim:]))
     return meta, parts
@@ -79,7 +79,7 @@ def what_each_part_knows(root: Path, frame_stride: int = 3, seed: int = 0, encod
     if ENV_STATE_KEY not in features:
         raise SystemExit(f"{root}: no {ENV_STATE_KEY} to probe for; --probe needs demos recorded with it "
                          "(lerobot-psg-record --env_state)")
-    columns = read_columns(root, [ENV_STATE_KEY, "observation.state", "episode_index", "index"])
+    columns = read_columns(root, [ENV_STATE_KEY, "observation.state", "episode_index"])
     keep = np.arange(len(columns["episode_index"])) % frame_stride == 0
     episodes = np.asarray(columns["episode_index"]).reshape(-1)[keep]
     train_ids, test_ids = split_episodes(episodes, 0.2, seed)
